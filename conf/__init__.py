@@ -1,0 +1,1 @@
+"""Hydra configuration of npss-run (installed as npss.conf)."""
