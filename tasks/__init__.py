@@ -1,12 +1,15 @@
 """Contextual episodic tasks: the registry and ``make_task``.
 
 Installed as ``npss.tasks``. Every task follows the interface of :class:`npss.tasks.base.Task`.
+Other packages add tasks without editing npss through the entry-point group ``npss.tasks``
+(``name = "package.module:TaskClass"``); see the README.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from importlib import import_module
+from importlib.metadata import entry_points
 from typing import Any
 
 from npss.tasks.base import Episodes, Task
@@ -19,6 +22,15 @@ TASKS: dict[str, str] = {
 }
 
 
+def load_plugins(registry: dict[str, str], group: str) -> None:
+    """Add the entry points of ``group`` (installed packages) to ``registry``."""
+    for point in entry_points(group=group):
+        registry.setdefault(point.name, point.value)
+
+
+load_plugins(TASKS, "npss.tasks")
+
+
 def task_class(name: str) -> type[Task]:
     """The Task subclass registered under ``name``, or a ValueError naming the choices."""
     if name not in TASKS:
@@ -28,18 +40,20 @@ def task_class(name: str) -> type[Task]:
 
 
 def make_config(cls: type, overrides: dict[str, Any], what: str) -> Any:
-    """``cls(**overrides)`` for a config dataclass, with unknown keys named in a ValueError."""
+    """``cls(**overrides)`` for a config dataclass, with unknown keys named in a ValueError
+    (``what`` is the key prefix users see, "task" or "learner")."""
     fields = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(overrides) - fields)
     if unknown:
-        raise ValueError(f"unknown {what} option(s) {unknown}; allowed: {sorted(fields)}")
+        names = ", ".join(f"{what}.{key}" for key in unknown)
+        raise ValueError(f"unknown option {names}; allowed: {', '.join(sorted(fields))}")
     return cls(**overrides)
 
 
 def make_task(name: str, **overrides: Any) -> Task:
     """Build the task ``name`` ("hole", "cartpole", "quadratic") with config overrides."""
     cls = task_class(name)
-    return cls(make_config(cls.Config, overrides, f"{name} task"))
+    return cls(make_config(cls.Config, overrides, "task"))
 
 
-__all__ = ["TASKS", "Episodes", "Task", "make_config", "make_task", "task_class"]
+__all__ = ["TASKS", "Episodes", "Task", "load_plugins", "make_config", "make_task", "task_class"]
