@@ -30,8 +30,10 @@ class Samples:
     def __post_init__(self) -> None:
         arrays = {}
         for name in ("contexts", "thetas", "covariances", "returns"):
-            value = np.array(getattr(self, name), dtype=np.float64)  # a private copy
-            value.setflags(write=False)
+            value = np.asarray(getattr(self, name), dtype=np.float64)
+            if value.flags.writeable:  # a private, read-only copy (read-only views are shared)
+                value = value.copy()
+                value.setflags(write=False)
             arrays[name] = value
             object.__setattr__(self, name, value)
         c, t, s, r = (arrays[k] for k in ("contexts", "thetas", "covariances", "returns"))

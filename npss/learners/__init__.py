@@ -6,6 +6,9 @@
 | memory | Alg. 2       | local dual per query (ask)   | local linear Gaussian, CECER (ask) |
 | hybrid | Alg. 3       | global NP-REPS dual (tell)   | local linear Gaussian, CECER (ask) |
 | creps  | related work | global C-REPS dual (tell)    | linear-Gaussian policy (tell)    |
+
+Other packages add learners without editing npss through the entry-point group
+``npss.learners`` (``name = "package.module:LearnerClass"``); see the README.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from importlib import import_module
 from typing import Any
 
 from npss.learners.base import Learner, Proposals
+from npss.tasks import load_plugins
 
 #: name -> "module:Class"; modules are imported only when their learner is made.
 LEARNERS: dict[str, str] = {
@@ -22,6 +26,7 @@ LEARNERS: dict[str, str] = {
     "hybrid": "npss.learners.hybrid:HybridLearner",
     "creps": "npss.learners.creps:CREPSLearner",
 }
+load_plugins(LEARNERS, "npss.learners")
 
 
 def learner_class(name: str) -> type[Learner]:
@@ -37,7 +42,7 @@ def make_learner(name: str, task: Any, **overrides: Any) -> Learner:
     from npss.tasks import make_config
 
     cls = learner_class(name)
-    return cls(task, make_config(cls.Config, overrides, f"{name} learner"))
+    return cls(task, make_config(cls.Config, overrides, "learner"))
 
 
 __all__ = ["LEARNERS", "Learner", "Proposals", "learner_class", "make_learner"]

@@ -9,9 +9,14 @@ One loop owned by the runner serves every learner::
     diagnostics = learner.tell(memory)          # once per iteration
 
 Before the first ``tell``, ``ask`` samples the task's initial search distribution
-N(mu0, diag(sigma0^2)). ``tell`` and ``ask`` both return diagnostics: a flat dict of floats whose
-keys are among the learner's ``diagnostic_keys``. The keys ``t_weighting`` and ``t_fitting`` are
-the wall times (s) of the weighting and policy-fitting phases that happened in that call; a key
+N(mu0, diag(sigma0^2)). Subclasses compute the search distribution at the query contexts, i.e.
+``_ask`` returns the **means** (Q, D) and covariances (Q, D, D); the base class draws
+``thetas = means + chol(covariances) @ z`` (one batched Cholesky, with a jitter policy for
+covariances that are not numerically positive definite), so that the held-out evaluation can use
+the means and every learner samples the same way.
+
+``tell`` and ``ask`` both return diagnostics: a flat dict of floats whose keys are among the
+learner's ``diagnostic_keys``. The keys ``t_weighting`` and ``t_fitting`` are the wall times (s) of the weighting and policy-fitting phases that happened in that call; a key
 other than those two is reported by ``tell`` or by ``ask``, never by both.
 """
 
@@ -28,16 +33,71 @@ import numpy as np
 from npss.samples import Array, Samples
 
 TIME_KEYS = ("t_weighting", "t_fitting")
+SAMPLING_KEYS = ("sample_jitter",)
+
+
+#: Jitter factors (times tr(Sigma)/D) tried in turn when a proposal covariance is not
+#: numerically positive definite; default (not from the paper), spec algorithms.md Sec. 9 item 7.
+SAMPLING_JITTER = (0.0, 1e-10, 1e-8, 1e-6, 1e-4)
 
 
 @dataclass(frozen=True)
 class Proposals:
-    """Parameters proposed for Q query contexts: thetas (Q, D), the covariances (Q, D, D) they
-    were drawn with, and the diagnostics of the ask call."""
+    """Parameters proposed for Q query contexts: thetas (Q, D) drawn from N(means, covariances),
+    the means (Q, D), the covariances (Q, D, D) they were drawn with, and the diagnostics."""
 
     thetas: Array
+    means: Array
     covariances: Array
     diagnostics: dict[str, float] = field(default_factory=dict)
+
+
+def sample_gaussians(
+    means: Array, covariances: Array, rng: np.random.Generator
+) -> tuple[Array, Array, int]:
+    """theta_j ~ N(means_j, covariances_j) for all j at once: returns (thetas (Q, D), the
+    covariances actually used (jittered where needed, symmetrised), number of jittered rows)."""
+    covariances = 0.5 * (covariances + np.swapaxes(covariances, 1, 2))
+    q, d = means.shape
+    factors = np.zeros_like(covariances)
+    todo = np.ones(q, dtype=bool)
+    used = covariances.copy()
+    scale = np.trace(covariances, axis1=1, axis2=2) / d
+    scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
+    for factor in SAMPLING_JITTER:
+        rows = np.flatnonzero(todo)
+        if rows.size == 0:
+            break
+        trial = covariances[rows] + (factor * scale[rows])[:, None, None] * np.eye(d)
+        chol, ok = _batched_cholesky(trial)
+        factors[rows[ok]] = chol[ok]
+        used[rows[ok]] = trial[ok]
+        todo[rows[ok]] = False
+    if todo.any():  # last resort: clip the eigenvalues
+        values, vectors = np.linalg.eigh(covariances[todo])
+        floor = 1e-4 * scale[todo][:, None]
+        fixed = (vectors * np.maximum(values, floor)[:, None, :]) @ np.swapaxes(vectors, 1, 2)
+        used[todo] = fixed
+        factors[todo] = np.linalg.cholesky(fixed)
+    z = rng.standard_normal((q, d))
+    thetas = means + np.einsum("qij,qj->qi", factors, z)
+    jittered = q - int(np.sum(np.all(used == covariances, axis=(1, 2))))
+    return thetas, used, jittered
+
+
+def _batched_cholesky(matrices: Array) -> tuple[Array, np.ndarray]:
+    """Cholesky factors of a stack, and which ones succeeded (the rest are zeros)."""
+    try:
+        return np.linalg.cholesky(matrices), np.ones(len(matrices), dtype=bool)
+    except np.linalg.LinAlgError:
+        ok = np.ones(len(matrices), dtype=bool)
+        out = np.zeros_like(matrices)
+        for i, m in enumerate(matrices):  # only reached when some matrix is not PD
+            try:
+                out[i] = np.linalg.cholesky(m)
+            except np.linalg.LinAlgError:
+                ok[i] = False
+        return out, ok
 
 
 class Timer:
@@ -60,7 +120,7 @@ class Learner:
 
     Subclasses set ``name``, ``Config`` (a frozen dataclass of hyperparameters),
     ``diagnostic_keys``, and implement ``_tell(samples, timer) -> dict`` and
-    ``_ask(contexts, rng, timer) -> (thetas, covariances, dict)``.
+    ``_ask(contexts, rng, timer) -> (means, covariances, dict)``; ``ask`` then samples.
     """
 
     name: ClassVar[str]
@@ -75,7 +135,8 @@ class Learner:
     @property
     def all_diagnostic_keys(self) -> tuple[str, ...]:
         """Every key that tell or ask may report: the timing keys, then ``diagnostic_keys``."""
-        return TIME_KEYS + tuple(k for k in self.diagnostic_keys if k not in TIME_KEYS)
+        extra = tuple(k for k in self.diagnostic_keys if k not in TIME_KEYS + SAMPLING_KEYS)
+        return TIME_KEYS + extra + SAMPLING_KEYS
 
     def tell(self, samples: Samples) -> dict[str, float]:
         """Update from the iteration's sample memory; returns diagnostics."""
@@ -106,19 +167,20 @@ class Learner:
             raise TypeError(f"ask needs a numpy.random.Generator, got {type(rng).__name__}")
         timer = Timer()
         if self.samples is None:
-            thetas, covariances, diagnostics = self._ask_prior(contexts, rng)
+            means, covariances, diagnostics = self._ask_prior(contexts)
         else:
-            thetas, covariances, diagnostics = self._ask(contexts, rng, timer)
-        return Proposals(thetas, covariances, {**diagnostics, **timer.times})
+            means, covariances, diagnostics = self._ask(contexts, rng, timer)
+        thetas, covariances, jittered = sample_gaussians(means, covariances, rng)
+        diagnostics = {**diagnostics, **timer.times, "sample_jitter": float(jittered)}
+        return Proposals(thetas, means, covariances, diagnostics)
 
-    def _ask_prior(
-        self, contexts: Array, rng: np.random.Generator
-    ) -> tuple[Array, Array, dict[str, float]]:
+    def _ask_prior(self, contexts: Array) -> tuple[Array, Array, dict[str, float]]:
+        """The initial search distribution N(mu0, diag(sigma0^2)) at every context."""
         mean, std = self.task.init_mean, self.task.init_std
-        q = contexts.shape[0]
-        thetas = mean + std * rng.standard_normal((q, mean.shape[0]))
-        covariances = np.broadcast_to(np.diag(std**2), (q, std.shape[0], std.shape[0])).copy()
-        return thetas, covariances, {}
+        q, d = contexts.shape[0], mean.shape[0]
+        means = np.broadcast_to(mean, (q, d)).copy()
+        covariances = np.broadcast_to(np.diag(std**2), (q, d, d)).copy()
+        return means, covariances, {}
 
     # -- to implement ---------------------------------------------------------------------------
     def _tell(self, samples: Samples, timer: Timer) -> dict[str, float]:
@@ -127,6 +189,8 @@ class Learner:
     def _ask(
         self, contexts: Array, rng: np.random.Generator, timer: Timer
     ) -> tuple[Array, Array, dict[str, float]]:
+        """(means (Q, D), covariances (Q, D, D), diagnostics) of the search distribution at the
+        query contexts; ``rng`` is for learners whose fit is itself random (most ignore it)."""
         raise NotImplementedError
 
     # -- checkpointing --------------------------------------------------------------------------

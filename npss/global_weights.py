@@ -1,0 +1,280 @@
+"""The global weighting step of the eager and hybrid learners (paper Alg. 1 and 3, weighting step).
+
+"Optimize the dual function g for eta and alpha; compute the global sample weights d^k." Spec
+algorithms.md Sec. 5.2-5.5 and 5.10, in its recommended form:
+
+1. returns standardised over the memory (all-equal returns: p = 1/n and a flag, spec Sec. 9.13);
+2. features phi(c): whitened Nystrom features of an RBF kernel on standardised contexts c~ with the
+   RKHS penalty lambda_V ||v||^2 / 2 (``features="nystrom"``, NP-REPS), or the C-REPS features
+   linear / quadratic in the box-normalised context c^ (``"linear"``, ``"quadratic"``);
+3. (l_V, lambda_V) chosen every ``cv_every`` calls by a ``cv_folds``-fold held-out dual over the
+   grid, else kept from the last selection (first call without CV: the fallback values);
+4. the global dual (the v.phi_hat term included) by L-BFGS-B with a warm-started eta; returns
+   p (n,) summing to 1. Mean-1 weights n p, if wanted, are the caller's business.
+
+Implementation choices (defaults, not from the paper): Nystrom landmarks are the evenly strided
+memory subset (deterministic; ``tell`` has no rng); held-out folds are interleaved (index mod
+folds), so each fold mixes all iterations of the FIFO memory; the landmarks of a CV run come from
+the whole memory (contexts only, no returns), so held-out rows are mapped by the same Nystrom
+map; the dual is preconditioned by rescaling each feature by sqrt(Var(phi_k) / eta + lambda_k),
+an exact change of variables that cut L-BFGS-B iterations 5-10x in measurements; and the dual runs
+with ``dual_threads`` BLAS threads because its matrix-vector products are too small for threading.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Any, ClassVar
+
+import numpy as np
+from scipy.special import logsumexp
+from threadpoolctl import threadpool_limits
+
+from npss.kernels import nystrom, strided_landmarks
+from npss.preprocessing import (
+    box_normalise,
+    linear_features,
+    quadratic_features,
+    standardise_contexts,
+    standardise_returns,
+)
+from npss.reps import DualSolution, solve_dual
+from npss.samples import Array
+
+FEATURES = ("nystrom", "linear", "quadratic")
+
+
+@dataclass(frozen=True)
+class GlobalWeightingConfig:
+    """Hyperparameters of the global dual (spec Sec. 10). Every value is a default (not from the
+    paper) unless stated. Subclasses with their own ``__post_init__`` call
+    ``self._validate_global_weighting()``."""
+
+    epsilon: float = 0.5
+    """KL bound of the global dual; default 0.5 (spec Sec. 5.5; sweep 0.25, 0.5, 1)."""
+    features: str = "nystrom"
+    """Context features: "nystrom" (NP-REPS kernel baseline), "linear" or "quadratic" (C-REPS)."""
+    nystrom_size: int = 500
+    """Nystrom landmarks m = min(n, nystrom_size); default 500 (matched the exact dual, l_V >= 1)."""
+    nystrom_jitter: float = 1e-8
+    """Jitter added to K_mm (times the kernel variance 1); default from spec Sec. 5.4."""
+    nystrom_eigen_cut: float = 1e-10
+    """Eigenvalues of K_mm below this times the largest are dropped; default from spec Sec. 5.4."""
+    v_lengthscale: float = 1.0
+    """l_V in standardised context units, used until (and if no) CV selects one; default 1.0."""
+    v_penalty: float = 1e-3
+    """lambda_V, the RKHS penalty, used until (and if no) CV selects one; default 1e-3."""
+    v_lengthscale_grid: tuple[float, ...] = (0.5, 1.0, 2.0)
+    """Held-out grid of l_V; default from spec Sec. 5.5."""
+    v_penalty_grid: tuple[float, ...] = (1e-2, 1e-3, 1e-4)
+    """Held-out grid of lambda_V; default from spec Sec. 5.5 (1e-1 and 0 degrade the weights)."""
+    cv_every: int = 10
+    """Run the held-out selection on calls 0, k, 2k, ...; 0 never (fallback values); default 10."""
+    cv_folds: int = 5
+    """Number of held-out folds; default 5."""
+    feature_penalty: float = 0.0
+    """lambda ||v||^2 / 2 for the linear / quadratic features; default 0 (plain C-REPS dual)."""
+    eta_start: float = 1.0
+    """eta of the first dual, then warm-started; default 1 (O(1) on standardised returns)."""
+    eta_bounds: tuple[float, float] = (1e-6, 1e6)
+    """L-BFGS-B bounds on eta; default [1e-6, 1e6] (hitting one signals collapse)."""
+    dual_maxiter: int = 1000
+    """L-BFGS-B iteration cap; default 1000 (the preconditioned dual needs 15-100)."""
+    dual_gtol: float = 1e-6
+    """L-BFGS-B projected-gradient tolerance, i.e. the feature-matching accuracy; default 1e-6."""
+    dual_ftol: float = 1e-12
+    """L-BFGS-B relative reduction tolerance; default 1e-12 (the gradient test decides)."""
+    kl_tolerance: float = 0.1
+    """Post-solve check |KL - epsilon| <= kl_tolerance epsilon; 0.1 is sparisi/mips' tolKL."""
+    ess_factor: float = 10.0
+    """Post-solve check ESS >= ess_factor * D (when D is known); default 10 (spec Sec. 3.8)."""
+    dual_threads: int = 1
+    """BLAS threads while solving duals; default 1 (2 threads made each step ~5x slower here)."""
+
+    def __post_init__(self) -> None:
+        self._validate_global_weighting()
+
+    def _validate_global_weighting(self) -> None:
+        def bad(key: str, rule: str) -> ValueError:
+            return ValueError(f"learner.{key} must be {rule}, got {getattr(self, key)!r}")
+
+        if self.features not in FEATURES:
+            raise bad("features", f"one of {FEATURES}")
+        for key in ("epsilon", "v_lengthscale", "eta_start", "dual_gtol", "kl_tolerance"):
+            if not float(getattr(self, key)) > 0:
+                raise bad(key, "> 0")
+        for key in ("v_penalty", "feature_penalty", "nystrom_jitter", "nystrom_eigen_cut",
+                    "dual_ftol", "ess_factor"):
+            if not float(getattr(self, key)) >= 0:
+                raise bad(key, ">= 0")
+        for key, low in (("nystrom_size", 1), ("cv_every", 0), ("cv_folds", 2),
+                         ("dual_maxiter", 1), ("dual_threads", 1)):
+            value = getattr(self, key)
+            if not (isinstance(value, int | np.integer) and value >= low):
+                raise bad(key, f"an integer >= {low}")
+        for key, rule in (("v_lengthscale_grid", lambda x: x > 0),
+                          ("v_penalty_grid", lambda x: x >= 0)):
+            grid = tuple(getattr(self, key))
+            if len(grid) == 0 or not all(rule(float(x)) for x in grid):
+                raise bad(key, "a non-empty list of positive values" if "length" in key
+                          else "a non-empty list of values >= 0")
+        low, high = (float(x) for x in self.eta_bounds)
+        if not 0 < low < high:
+            raise bad("eta_bounds", "[low, high] with 0 < low < high")
+
+
+def heldout_dual(solution: DualSolution, returns: Array, features: Array, epsilon: float) -> float:
+    """g_val = eta eps + phi_bar_val.v + eta logmeanexp((R_val - Phi_val v) / eta), no penalty."""
+    eta, v = solution.eta, solution.v
+    z = (returns - features @ v) / eta
+    lme = logsumexp(z) - np.log(z.shape[0])
+    return float(eta * epsilon + features.mean(axis=0) @ v + eta * lme)
+
+
+class GlobalWeighting:
+    """The global weighting step: ``p, diagnostics = weighting(contexts, returns)``.
+
+    Deterministic given its inputs and state; the state (warm-start eta, the selected l_V and
+    lambda_V, the call counter) is in ``state_dict``. ``param_dim`` (D), if given, enables the
+    ESS >= ess_factor * D check; without it ``ess_ok`` is reported as 1.0.
+    """
+
+    diagnostic_keys: ClassVar[tuple[str, ...]] = (
+        "eta", "kl", "ess", "dual_iters", "dual_converged", "kl_ok", "eta_at_bound", "ess_ok",
+        "feature_rank", "v_lengthscale", "v_penalty", "cv_ran", "cv_score",
+        "degenerate_returns", "uniform_fallback",
+    )
+
+    def __init__(
+        self, config: Any, context_low: Array, context_high: Array, param_dim: int | None = None
+    ) -> None:
+        self.config = config
+        self.context_low = np.asarray(context_low, dtype=np.float64)
+        self.context_high = np.asarray(context_high, dtype=np.float64)
+        if self.context_low.shape != self.context_high.shape or self.context_low.ndim != 1:
+            raise ValueError("context_low and context_high must be 1-D of equal length")
+        if not np.all(self.context_high > self.context_low):
+            raise ValueError("context_high must exceed context_low in every dimension")
+        self.param_dim = param_dim
+        self.eta = float(config.eta_start)
+        self.v_lengthscale = float(config.v_lengthscale)
+        self.v_penalty = float(config.v_penalty)
+        self.iteration = 0
+
+    # -- features -------------------------------------------------------------------------------
+    def features(self, contexts: Array, lengthscale: float | None = None) -> Array:
+        """phi(c) (n, k) of the configured kind; Nystrom at ``lengthscale`` (default: selected)."""
+        cfg = self.config
+        if cfg.features == "nystrom":
+            standard, _, _ = standardise_contexts(contexts)
+            landmarks = standard[strided_landmarks(standard.shape[0], cfg.nystrom_size)]
+            ell = self.v_lengthscale if lengthscale is None else lengthscale
+            nmap = nystrom(landmarks, ell, 1.0, cfg.nystrom_jitter, cfg.nystrom_eigen_cut)
+            return nmap.features(standard)
+        normalised = box_normalise(contexts, self.context_low, self.context_high)
+        if cfg.features == "linear":
+            return linear_features(normalised)
+        return quadratic_features(normalised)
+
+    # -- the dual -------------------------------------------------------------------------------
+    def solve(
+        self, returns: Array, features: Array, penalty: float, eta0: float,
+        v0: Array | None = None,
+    ) -> DualSolution:
+        """The preconditioned global dual; the solution's v is in the units of ``features``."""
+        cfg = self.config
+        scale = np.sqrt(features.var(axis=0) / eta0 + penalty)
+        scale = np.where(scale > 0, scale, 1.0)
+        with threadpool_limits(cfg.dual_threads, user_api="blas"):
+            sol = solve_dual(
+                returns, features / scale, cfg.epsilon, penalty=penalty / scale**2, eta0=eta0,
+                v0=None if v0 is None else v0 * scale, eta_bounds=tuple(cfg.eta_bounds),
+                maxiter=cfg.dual_maxiter, gtol=cfg.dual_gtol, ftol=cfg.dual_ftol,
+                kl_tolerance=cfg.kl_tolerance,
+            )
+        return replace(sol, v=sol.v / scale)
+
+    def select(self, contexts: Array, returns: Array) -> tuple[float, float, float]:
+        """Held-out choice of (l_V, lambda_V) minimising the mean held-out dual (spec Sec. 5.5);
+        returns (l_V, lambda_V, score), the fallback values and inf if no pair scored."""
+        cfg = self.config
+        folds = np.arange(returns.shape[0]) % cfg.cv_folds
+        penalties = sorted((float(x) for x in cfg.v_penalty_grid), reverse=True)
+        best = (float(cfg.v_lengthscale), float(cfg.v_penalty), np.inf)
+        for ell in (float(x) for x in cfg.v_lengthscale_grid):
+            phi = self.features(contexts, ell)
+            scores = np.zeros(len(penalties))
+            for fold in range(cfg.cv_folds):
+                train, held = folds != fold, folds == fold
+                eta, v = self.eta, None
+                for j, penalty in enumerate(penalties):  # a warm-started path, strong to weak
+                    sol = self.solve(returns[train], phi[train], penalty, eta, v)
+                    eta, v = sol.eta, sol.v
+                    scores[j] += heldout_dual(sol, returns[held], phi[held], cfg.epsilon)
+            scores /= cfg.cv_folds
+            j = int(np.argmin(np.where(np.isfinite(scores), scores, np.inf)))
+            if scores[j] < best[2]:
+                best = (ell, penalties[j], float(scores[j]))
+        return best
+
+    # -- the weighting step ---------------------------------------------------------------------
+    def __call__(self, contexts: Array, returns: Array) -> tuple[Array, dict[str, float]]:
+        """Global weights p (n,) summing to 1 and the diagnostics (``diagnostic_keys``)."""
+        cfg = self.config
+        contexts = np.asarray(contexts, dtype=np.float64)
+        returns = np.asarray(returns, dtype=np.float64)
+        n = returns.shape[0]
+        if contexts.ndim != 2 or contexts.shape != (n, self.context_low.shape[0]) or n < 2:
+            raise ValueError(
+                f"GlobalWeighting needs contexts (n, {self.context_low.shape[0]}) and returns "
+                f"(n,) with n >= 2, got {contexts.shape} and {returns.shape}"
+            )
+        if not (np.all(np.isfinite(contexts)) and np.all(np.isfinite(returns))):
+            raise ValueError("GlobalWeighting: contexts and returns must be finite")
+        standard, degenerate = standardise_returns(returns)
+        nystrom_features = cfg.features == "nystrom"
+        run_cv = (nystrom_features and not degenerate and cfg.cv_every > 0
+                  and self.iteration % cfg.cv_every == 0 and n >= 2 * cfg.cv_folds)
+        diagnostics = dict.fromkeys(self.diagnostic_keys, 0.0)
+        if run_cv:
+            ell, penalty, score = self.select(contexts, standard)
+            if np.isfinite(score):
+                self.v_lengthscale, self.v_penalty = ell, penalty
+            diagnostics.update(cv_ran=1.0, cv_score=score)
+        self.iteration += 1
+        penalty = self.v_penalty if nystrom_features else float(cfg.feature_penalty)
+        diagnostics.update(
+            v_lengthscale=self.v_lengthscale if nystrom_features else 0.0,
+            v_penalty=penalty, eta=self.eta, ess=float(n),
+            degenerate_returns=float(degenerate), ess_ok=1.0,
+        )
+        uniform = np.full(n, 1.0 / n)
+        if degenerate:
+            return uniform, diagnostics
+        phi = self.features(contexts)
+        sol = self.solve(standard, phi, penalty, self.eta)
+        if not (np.all(np.isfinite(sol.weights)) and np.isfinite(sol.eta)):
+            diagnostics.update(uniform_fallback=1.0, feature_rank=float(phi.shape[1]))
+            return uniform, diagnostics
+        self.eta = sol.eta
+        min_ess = 0.0 if self.param_dim is None else cfg.ess_factor * self.param_dim
+        diagnostics.update(
+            eta=sol.eta, kl=sol.kl, ess=sol.ess, dual_iters=float(sol.iterations),
+            dual_converged=float(sol.converged), kl_ok=float(sol.kl_ok),
+            eta_at_bound=float(sol.eta_at_bound), ess_ok=float(sol.ess >= min_ess),
+            feature_rank=float(phi.shape[1]),
+        )
+        return sol.weights, diagnostics
+
+    # -- checkpointing --------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, float]:
+        """Warm-start eta, the selected l_V and lambda_V, and the call counter."""
+        return {"eta": self.eta, "v_lengthscale": self.v_lengthscale,
+                "v_penalty": self.v_penalty, "iteration": float(self.iteration)}
+
+    def load_state_dict(self, state: dict[str, float]) -> None:
+        """Restore what ``state_dict`` returned."""
+        self.eta = float(state["eta"])
+        self.v_lengthscale = float(state["v_lengthscale"])
+        self.v_penalty = float(state["v_penalty"])
+        self.iteration = int(state["iteration"])

@@ -1,0 +1,266 @@
+"""The weighted ("cost-regularised") GP policy of the eager learner.
+
+Spec algorithms.md Sec. 5.6-5.8 and 8.3 (paper Alg. 1: "fit global non-parametric policy").
+GP regression from standardised contexts c~ to standardised parameters Y (n, D), the D outputs
+independent with one shared ARD squared-exponential kernel and one noise level, sample i having
+noise variance sigma_n^2 / d_i (mean-1 weights d = n p)::
+
+    K_y = K_f + sigma_n^2 diag(1 / d) + jitter s_f^2 I,   K_f = s_f^2 exp(-1/2 sum_l dc_l^2 / l_l^2)
+    NLML = 1/2 sum_j y_j^T K_y^-1 y_j + D/2 log|K_y| + nD/2 log 2 pi                 (spec 5.7)
+    mean(c*) = k_*^T K_y^-1 Y,   var(c*) = s_f^2 + sigma_n^2 - k_*^T K_y^-1 k_*
+
+Hyperparameters xi = (log l_1..d_c, log s_f, log sigma_n). One Cholesky serves all outputs; K_y^-1
+comes from LAPACK dpotri and every gradient trace is a sum of W * dK_y (no n x n x D tensor).
+The jitter policy (spec 5.8) tries the relative jitters in turn; ``None`` means all failed.
+
+Predictive variance (spec 8.3) for Q queries: exactly, V = L^-1 K_*^T by one triangular solve,
+or (``variance_landmarks > 0``) with a proven bound, at a fraction of that cost. With a Nystrom map
+phi of K_f (k~(x, y) = phi(x).phi(y), residual kernel E = k - k~ positive semi-definite),
+B = K_y^-1 Phi and M = Phi^T B precomputed at fit time, and e = k_* - Phi phi_*::
+
+    k_*^T K_y^-1 k_* = 2 k_*^T B phi_* - phi_*^T M phi_* + e^T K_y^-1 e,
+    0 <= e^T K_y^-1 e <= e^T (E_train + N)^-1 e <= E(c*, c*) = s_f^2 - ||phi_*||^2
+
+because K_y = Phi Phi^T + E_train + N >= E_train + N, and the last step is the non-negative
+posterior variance of a GP with kernel E. So the estimate overstates the exact variance by at most
+E(c*, c*); queries whose bound exceeds ``variance_tolerance`` times their variance are recomputed
+exactly. The bound is returned per query.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import lapack
+from scipy.optimize import minimize
+
+from scipy.linalg import solve_triangular
+
+from npss.kernels import NystromMap, nystrom, rbf, strided_landmarks
+from npss.samples import Array
+
+LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+def unpack(xi: Array) -> tuple[Array, float, float]:
+    """xi (d_c + 2,) -> (lengthscales (d_c,), signal std s_f, noise std sigma_n)."""
+    xi = np.asarray(xi, dtype=np.float64)
+    return np.exp(xi[:-2]), float(np.exp(xi[-2])), float(np.exp(xi[-1]))
+
+
+def pack(lengthscales: Array, signal_std: float, noise_std: float) -> Array:
+    """The log hyperparameter vector xi (d_c + 2,)."""
+    return np.log(np.r_[np.asarray(lengthscales, dtype=np.float64), signal_std, noise_std])
+
+
+def cholesky_with_jitter(
+    kernel: Array,
+    noise: Array,
+    signal_var: float,
+    jitter_levels: tuple[float, ...],
+    overwrite: bool = False,
+) -> tuple[Array | None, float]:
+    """Lower Cholesky factor of kernel + diag(noise) + j signal_var I for the first j of
+    ``jitter_levels`` that factorises (spec 5.8), and that j; (None, nan) if none does.
+    The strict upper triangle of the factor is not cleaned (never read). ``overwrite`` lets the
+    factorisation use the (symmetric, C-ordered) kernel's memory instead of a copy."""
+    diagonal = np.diagonal(kernel).copy()
+    work = kernel.T if overwrite else kernel.copy().T  # Fortran order: LAPACK works in place
+    for level in jitter_levels:
+        work[np.diag_indices_from(work)] = diagonal + noise + level * signal_var
+        factor, info = lapack.dpotrf(work, lower=1, clean=0, overwrite_a=1)
+        if info == 0 and np.all(np.isfinite(np.diagonal(factor))):
+            return factor, float(level)
+        # dpotrf only wrote the lower triangle: restore it from the untouched upper one
+        upper = np.triu(work, 1)
+        work[...] = upper + upper.T
+    return None, float("nan")
+
+
+def cho_solve_lower(factor: Array, rhs: Array) -> Array:
+    """K_y^-1 rhs from the lower Cholesky factor (LAPACK dpotrs)."""
+    solution, info = lapack.dpotrs(factor, rhs, lower=1)
+    if info != 0:
+        raise ValueError(f"dpotrs failed with info={info}")
+    return solution
+
+
+def nlml(
+    xi: Array, inputs: Array, targets: Array, weights: Array, jitter_levels: tuple[float, ...]
+) -> tuple[float, Array, float]:
+    """NLML summed over the D outputs, its gradient in xi (d_c + 2,), and the jitter used.
+
+    inputs (n, d_c), targets (n, D), weights d (n,) > 0 (mean 1). Raises
+    ``np.linalg.LinAlgError`` if no jitter level factorises K_y.
+    """
+    ell, s_f, s_n = unpack(xi)
+    n, d = targets.shape
+    scaled = inputs / ell
+    k_f = rbf(scaled, scaled, 1.0, s_f**2)
+    noise = s_n**2 / weights
+    factor, jitter = cholesky_with_jitter(k_f, noise, s_f**2, jitter_levels)
+    if factor is None:
+        raise np.linalg.LinAlgError("K_y is not positive definite at any jitter level")
+    alpha = cho_solve_lower(factor, targets)
+    log_det = 2.0 * np.sum(np.log(np.diagonal(factor)))
+    value = 0.5 * np.sum(targets * alpha) + 0.5 * d * log_det + 0.5 * n * d * LOG_2PI
+    inverse, info = lapack.dpotri(factor, lower=1, overwrite_c=1)  # the factor is not reused
+    if info != 0:
+        raise np.linalg.LinAlgError(f"dpotri failed with info={info}")
+    inverse = np.tril(inverse) + np.tril(inverse, -1).T
+    w = d * inverse - alpha @ alpha.T  # W = D K_y^-1 - alpha alpha^T
+    w_diag = np.diagonal(w).copy()
+    w *= k_f  # W * K_f
+    row_sums = w.sum(axis=1)
+    grad = np.empty_like(np.asarray(xi, dtype=np.float64))
+    # 1/2 sum_ij (W*K_f)_ij (x_il - x_jl)^2 / l_l^2 by the expansion of the squared difference
+    grad[:-2] = (scaled**2).T @ row_sums - np.sum(scaled * (w @ scaled), axis=0)
+    grad[-2] = row_sums.sum() + jitter * s_f**2 * w_diag.sum()
+    grad[-1] = s_n**2 * np.sum(w_diag / weights)
+    return float(value), grad, jitter
+
+
+def subsample_indices(weights: Array, size: int) -> Array:
+    """A deterministic subsample of ``size`` rows stratified by weight (sorted (size,) int):
+    evenly spaced ranks of the stable weight order, so small and large weights both stay."""
+    n = weights.shape[0]
+    if size >= n:
+        return np.arange(n)
+    order = np.argsort(weights, kind="stable")
+    return np.sort(order[np.unique(np.round(np.linspace(0, n - 1, size)).astype(np.int64))])
+
+
+@dataclass(frozen=True)
+class MLIIResult:
+    """ML-II outcome: the best xi evaluated, its NLML, and the optimiser's counts and status."""
+
+    xi: Array
+    value: float
+    iterations: int
+    evaluations: int
+    converged: bool
+    message: str
+
+
+def fit_hyperparameters(
+    xi0: Array,
+    inputs: Array,
+    targets: Array,
+    weights: Array,
+    bounds: Array,
+    maxiter: int,
+    jitter_levels: tuple[float, ...],
+    ftol: float = 1e-9,
+) -> MLIIResult:
+    """ML-II: L-BFGS-B on the NLML within ``bounds`` (d_c + 2, 2) of xi, from xi0 (warm start).
+
+    The best finite point evaluated is returned, so a failing factorisation late in the search
+    (value inf there) cannot lose the progress made; value is inf if no point factorised.
+    """
+    best = {"xi": np.asarray(xi0, dtype=np.float64).copy(), "value": np.inf}
+    count = [0]
+
+    def objective(xi: Array) -> tuple[float, Array]:
+        count[0] += 1
+        try:
+            value, grad, _ = nlml(xi, inputs, targets, weights, jitter_levels)
+        except np.linalg.LinAlgError:
+            return np.inf, np.zeros_like(xi)
+        if value < best["value"]:
+            best.update(xi=xi.copy(), value=value)
+        return value, grad
+
+    x0 = np.clip(best["xi"], bounds[:, 0], bounds[:, 1])
+    result = minimize(
+        objective, x0, jac=True, method="L-BFGS-B", bounds=[tuple(b) for b in bounds],
+        options={"maxiter": int(maxiter), "ftol": ftol},
+    )
+    return MLIIResult(best["xi"], float(best["value"]), int(result.nit), count[0],
+                      bool(result.success), str(result.message))
+
+
+@dataclass(frozen=True)
+class WeightedGP:
+    """A fitted weighted GP: ``predict(queries) -> (mean (Q, D), variance (Q,), bound (Q,))``."""
+
+    scaled_inputs: Array
+    """(n, d_c) training inputs divided by the lengthscales."""
+    xi: Array
+    factor: Array
+    """(n, n) lower Cholesky factor of K_y (strict upper triangle not cleaned)."""
+    alpha: Array
+    """(n, D) = K_y^-1 Y."""
+    jitter: float
+    """Relative jitter that made K_y factorise (0 if none was needed)."""
+    nystrom_map: NystromMap | None
+    """Map of K_f on scaled inputs for the bounded variance, or None (exact variance)."""
+    b_matrix: Array | None
+    """(n, r) = K_y^-1 Phi."""
+    m_matrix: Array | None
+    """(r, r) = Phi^T K_y^-1 Phi."""
+    variance_tolerance: float
+
+    def predict(self, queries: Array) -> tuple[Array, Array, Array]:
+        """Posterior mean (Q, D) of Y, predictive variance (Q,) s_f^2 + sigma_n^2 - k^T K_y^-1 k,
+        and the proven bound (Q,) on its error (0 where computed exactly)."""
+        ell, s_f, s_n = unpack(self.xi)
+        scaled = np.asarray(queries, dtype=np.float64) / ell
+        k_star = rbf(scaled, self.scaled_inputs, 1.0, s_f**2)
+        d = self.alpha.shape[1]
+        prior = s_f**2 + s_n**2
+        if self.nystrom_map is None:
+            mean = k_star @ self.alpha
+            exact = np.ones(scaled.shape[0], dtype=bool)
+            variance, bound = np.empty(scaled.shape[0]), np.zeros(scaled.shape[0])
+        else:
+            phi = self.nystrom_map.features(scaled)
+            products = k_star @ np.hstack([self.alpha, self.b_matrix])
+            mean = products[:, :d]
+            quad = 2.0 * np.sum(products[:, d:] * phi, axis=1)
+            quad -= np.sum((phi @ self.m_matrix) * phi, axis=1)
+            variance = prior - quad
+            bound = np.maximum(s_f**2 - np.sum(phi**2, axis=1), 0.0) + 1e-12 * s_f**2
+            exact = bound > self.variance_tolerance * (variance - bound)
+        if np.any(exact):
+            v = solve_triangular(self.factor, k_star[exact].T, lower=True, check_finite=False)
+            variance[exact] = prior - np.einsum("ij,ij->j", v, v)
+            bound[exact] = 0.0
+        return mean, np.maximum(variance, s_n**2), bound
+
+
+def fit_gp(
+    xi: Array,
+    inputs: Array,
+    targets: Array,
+    weights: Array,
+    jitter_levels: tuple[float, ...],
+    variance_landmarks: int = 0,
+    variance_tolerance: float = 1e-4,
+) -> WeightedGP | None:
+    """Factorise K_y at xi with the jitter policy and precompute the predictor; None if K_y
+    does not factorise at any jitter level. ``variance_landmarks`` = 0 means exact variances, and
+    so does a Nystrom map whose bound fails at most training contexts (then most queries would
+    be recomputed exactly anyway)."""
+    ell, s_f, s_n = unpack(xi)
+    scaled = np.asarray(inputs, dtype=np.float64) / ell
+    k_f = rbf(scaled, scaled, 1.0, s_f**2)
+    factor, jitter = cholesky_with_jitter(k_f, s_n**2 / weights, s_f**2, jitter_levels,
+                                          overwrite=True)
+    if factor is None:
+        return None
+    alpha = cho_solve_lower(factor, targets)
+    nmap = b_matrix = m_matrix = None
+    if variance_landmarks > 0:
+        landmarks = scaled[strided_landmarks(scaled.shape[0], variance_landmarks)]
+        nmap = nystrom(landmarks, 1.0, s_f**2)
+        phi = nmap.features(scaled)
+        residual = s_f**2 - np.sum(phi**2, axis=1)  # the bound at the training contexts
+        if np.mean(residual > variance_tolerance * s_n**2) > 0.5:
+            nmap = None  # most queries would fail the bound (short lengthscales): stay exact
+        else:
+            b_matrix = cho_solve_lower(factor, phi)
+            m_matrix = phi.T @ b_matrix
+            m_matrix = 0.5 * (m_matrix + m_matrix.T)
+    return WeightedGP(scaled, np.asarray(xi, dtype=np.float64).copy(), factor, alpha, jitter,
+                      nmap, b_matrix, m_matrix, float(variance_tolerance))

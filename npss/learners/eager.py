@@ -1,0 +1,238 @@
+"""The eager learner: non-parametric REPS weights and a weighted GP policy (paper Alg. 1).
+
+    for iteration: weighting step:      optimise the dual g for eta and alpha, global weights d
+                   policy fitting step: fit the global non-parametric policy pi~(theta | c)
+                   for episode j:       sample theta from pi~(theta | c_j)
+
+Spec algorithms.md Sec. 5.10. ``tell`` runs the weighting step (``npss.global_weights``, NP-REPS
+with whitened Nystrom features) and the fitting step: mean-1 weights d = n p, the weighted mean
+and std of theta per dimension, Y = (Theta - theta_p) / s, ML-II of the GP hyperparameters on a
+deterministic weight-stratified subsample (warm-started, capped), then one full-n factorisation
+with the Cholesky jitter policy (Sec. 5.8): jitter levels, then the previous hyperparameters, then
+the previous policy (before any policy exists: the task's initial distribution). ``ask``
+evaluates the GP at all Q contexts at once (Sec. 8.3) and returns the search distribution
+N(theta_p + s * mu(c*), diag(s^2) sigma_*^2(c*)); the base class samples it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from npss.global_weights import GlobalWeighting, GlobalWeightingConfig
+from npss.gp import WeightedGP, fit_gp, fit_hyperparameters, pack, subsample_indices, unpack
+from npss.learners.base import Learner, Timer
+from npss.preprocessing import standardise_contexts
+from npss.samples import Array, Samples
+
+FALLBACKS = ("none", "previous hyperparameters", "previous policy", "initial distribution")
+
+
+@dataclass(frozen=True)
+class EagerConfig(GlobalWeightingConfig):
+    """Global-dual fields (inherited) plus the GP policy; all defaults are not from the paper."""
+
+    gp_lengthscale_bounds: tuple[float, float] = (1.0, 20.0)
+    """ML-II bounds of every lengthscale (standardised context units). Deviation: the spec's
+    lower bound is 0.05, but ML-II drove every lengthscale to its lower bound in every measured
+    run (bounds 0.05, 0.25, 0.5, 1): with the noise sigma_n^2 / d, a vanishing lengthscale turns
+    K_f into weight-independent white noise, which the marginal likelihood prefers. The lower
+    bound is thus in effect the lengthscale; at 0.05 the policy learnt no context dependence
+    (quadratic task, 25 iterations: held-out return -4.8 -> -2.8, at 1.0: -4.8 -> -0.3). 1.0 is
+    also the fallback l_V of the weighting."""
+    gp_signal_std_bounds: tuple[float, float] = (0.05, 10.0)
+    """ML-II bounds of s_f (units of the standardised theta); spec Sec. 5.7."""
+    gp_noise_std_bounds: tuple[float, float] = (1e-3, 2.0)
+    """ML-II bounds of sigma_n; spec Sec. 5.7 (keeps K_y conditioned)."""
+    gp_lengthscale_start: float = 1.0
+    """First-iteration lengthscales, then warm start; spec Sec. 5.7."""
+    gp_signal_std_start: float = 1.0
+    """First-iteration s_f, then warm start; spec Sec. 5.7."""
+    gp_noise_std_start: float = 0.5
+    """First-iteration sigma_n, then warm start; spec Sec. 5.7."""
+    gp_maxiter: int = 20
+    """L-BFGS-B iteration cap of ML-II per tell (warm-started); spec Sec. 5.7 says 15-20."""
+    gp_ftol: float = 1e-6
+    """ML-II relative NLML-reduction tolerance: 1e-6 of an NLML of ~nD = 3e4 is 0.03 nats."""
+    gp_subsample: int = 1000
+    """ML-II runs on this many points (keeping their d) when n is larger; spec Sec. 5.7 (a)."""
+    gp_jitter_levels: tuple[float, ...] = (1e-8, 1e-6, 1e-4)
+    """Relative jitters (times s_f^2 = mean diag K_f) tried after none; spec Sec. 5.8."""
+    gp_min_weight: float = 1e-12
+    """Points with d = n p below this are left out (noise >= 1e12 sigma_n^2: no influence, and
+    sigma_n^2 / d stays finite); spec Sec. 5.6 offers 1e-6 as an option."""
+    gp_variance_landmarks: int = 300
+    """Nystrom landmarks for the bounded predictive variance (0: exact, one triangular solve);
+    300 passed the bound for >95 % of queries in measurements at n = 3000."""
+    gp_variance_tolerance: float = 1e-3
+    """Queries whose proven variance error bound exceeds this fraction of their variance are
+    computed exactly (1e-3 of a variance is 5e-4 of a std, far below sampling noise)."""
+    gp_threads: int = 1
+    """BLAS threads for the GP fit and prediction; default 1: on the 2-core machine one NLML
+    evaluation (n = 1000) took 0.06 s with 1 thread and 0.25 s with 2 (other work running)."""
+
+    def __post_init__(self) -> None:
+        self._validate_global_weighting()
+        for key in ("gp_lengthscale_bounds", "gp_signal_std_bounds", "gp_noise_std_bounds"):
+            low, high = (float(x) for x in getattr(self, key))
+            if not 0 < low <= high:
+                raise ValueError(f"learner.{key} must be [low, high] with 0 < low <= high, "
+                                 f"got {getattr(self, key)!r}")
+        for key, bounds in (("gp_lengthscale_start", self.gp_lengthscale_bounds),
+                            ("gp_signal_std_start", self.gp_signal_std_bounds),
+                            ("gp_noise_std_start", self.gp_noise_std_bounds)):
+            if not float(bounds[0]) <= float(getattr(self, key)) <= float(bounds[1]):
+                raise ValueError(f"learner.{key} must lie in {tuple(bounds)}, "
+                                 f"got {getattr(self, key)!r}")
+        for key, low in (("gp_maxiter", 1), ("gp_subsample", 10), ("gp_variance_landmarks", 0),
+                         ("gp_threads", 1)):
+            value = getattr(self, key)
+            if not (isinstance(value, int | np.integer) and value >= low):
+                raise ValueError(f"learner.{key} must be an integer >= {low}, got {value!r}")
+        if not all(float(x) > 0 for x in self.gp_jitter_levels):
+            raise ValueError(f"learner.gp_jitter_levels must be > 0, got {self.gp_jitter_levels}")
+        for key in ("gp_ftol", "gp_variance_tolerance", "gp_min_weight"):
+            if not float(getattr(self, key)) >= 0:
+                raise ValueError(f"learner.{key} must be >= 0, got {getattr(self, key)!r}")
+
+
+@dataclass(frozen=True)
+class EagerPolicy:
+    """The fitted policy: the GP on standardised contexts and the theta standardisation."""
+
+    gp: WeightedGP
+    context_mean: Array
+    context_std: Array
+    theta_mean: Array
+    theta_scale: Array
+
+
+def weighted_standardisation(thetas: Array, p: Array) -> tuple[Array, Array, float]:
+    """theta_p = sum p theta, s = weighted std per dimension (D,), floored at 1e-9 max(s) (or 1
+    if all are 0) so Y stays finite; also returns the number of floored dimensions."""
+    mean = p @ thetas
+    scale = np.sqrt(p @ (thetas - mean) ** 2)
+    top = float(scale.max())
+    floor = 1e-9 * top if top > 0 else 1.0
+    floored = scale < floor
+    return mean, np.where(floored, floor, scale), float(floored.sum())
+
+
+class EagerLearner(Learner):
+    """Alg. 1: NP-REPS weights and a weighted GP fitted in ``tell``; ``ask`` evaluates the GP.
+
+    Diagnostics besides the global weighting's: the GP hyperparameters in use
+    (gp_lengthscale_<i>, gp_signal_std, gp_noise_std), gp_nlml (NLML of the ML-II subsample),
+    gp_iters / gp_evals / gp_converged (ML-II), gp_jitter (relative jitter of the policy in use),
+    gp_fallback (index into FALLBACKS), gp_points (points with d above gp_min_weight),
+    gp_scale_floored (theta dimensions with a floored weighted std); from ``ask``: the range of
+    the predictive variances, the largest proven error bound and how many were computed exactly.
+    """
+
+    name: ClassVar[str] = "eager"
+    Config: ClassVar[type] = EagerConfig
+    diagnostic_keys: ClassVar[tuple[str, ...]] = (
+        GlobalWeighting.diagnostic_keys
+        + ("gp_signal_std", "gp_noise_std", "gp_nlml", "gp_iters", "gp_evals", "gp_converged",
+           "gp_jitter", "gp_fallback", "gp_points", "gp_scale_floored")
+        + ("gp_variance_min", "gp_variance_max", "gp_variance_bound_max", "gp_variance_exact")
+    )
+
+    def __init__(self, task: Any, config: EagerConfig | None = None) -> None:
+        super().__init__(task, config)
+        dc = task.context_dim
+        # the lengthscale keys depend on d_c, so the instance extends the class's fixed keys
+        self.diagnostic_keys = type(self).diagnostic_keys + tuple(
+            f"gp_lengthscale_{i}" for i in range(dc))
+        self.weighting = GlobalWeighting(self.config, task.context_low, task.context_high,
+                                         task.param_dim)
+        cfg = self.config
+        self.xi: Array = pack(np.full(dc, float(cfg.gp_lengthscale_start)),
+                              float(cfg.gp_signal_std_start), float(cfg.gp_noise_std_start))
+        self.bounds = np.log(np.array([tuple(cfg.gp_lengthscale_bounds)] * dc
+                                      + [tuple(cfg.gp_signal_std_bounds),
+                                         tuple(cfg.gp_noise_std_bounds)], dtype=np.float64))
+        self.policy: EagerPolicy | None = None
+
+    def _tell(self, samples: Samples, timer: Timer) -> dict[str, float]:
+        with timer("t_weighting"):
+            p, diagnostics = self.weighting(samples.contexts, samples.returns)
+        with timer("t_fitting"), threadpool_limits(self.config.gp_threads, user_api="blas"):
+            diagnostics.update(self._fit(samples, p))
+        return diagnostics
+
+    def _fit(self, samples: Samples, p: Array) -> dict[str, float]:
+        """The policy-fitting step (spec Sec. 5.6-5.8); returns the GP diagnostics."""
+        cfg = self.config
+        weights = p.shape[0] * p
+        keep = weights > cfg.gp_min_weight
+        contexts, mean_c, std_c = standardise_contexts(samples.contexts)
+        theta_mean, theta_scale, floored = weighted_standardisation(samples.thetas, p)
+        inputs, w = contexts[keep], weights[keep]
+        targets = (samples.thetas[keep] - theta_mean) / theta_scale
+        jitters = (0.0, *(float(x) for x in cfg.gp_jitter_levels))
+        sub = subsample_indices(w, cfg.gp_subsample)
+        result = fit_hyperparameters(self.xi, inputs[sub], targets[sub], w[sub], self.bounds,
+                                     cfg.gp_maxiter, jitters, cfg.gp_ftol)
+        fallback, xi = 0, result.xi
+        gp = fit_gp(xi, inputs, targets, w, jitters, cfg.gp_variance_landmarks,
+                    cfg.gp_variance_tolerance)
+        if gp is None:
+            fallback, xi = 1, self.xi
+            gp = fit_gp(xi, inputs, targets, w, jitters, cfg.gp_variance_landmarks,
+                        cfg.gp_variance_tolerance)
+        if gp is None:
+            fallback = 2 if self.policy is not None else 3
+        else:
+            self.xi = xi.copy()
+            self.policy = EagerPolicy(gp, mean_c, std_c, theta_mean, theta_scale)
+        in_use = self.policy.gp.jitter if self.policy is not None else 0.0
+        ell, s_f, s_n = unpack(self.xi)
+        return {
+            "gp_signal_std": s_f, "gp_noise_std": s_n, "gp_nlml": result.value,
+            "gp_iters": float(result.iterations), "gp_evals": float(result.evaluations),
+            "gp_converged": float(result.converged),
+            "gp_jitter": in_use,
+            "gp_fallback": float(fallback), "gp_points": float(keep.sum()),
+            "gp_scale_floored": floored,
+            **{f"gp_lengthscale_{i}": float(v) for i, v in enumerate(ell)},
+        }
+
+    def _ask(
+        self, contexts: Array, rng: np.random.Generator, timer: Timer
+    ) -> tuple[Array, Array, dict[str, float]]:
+        policy = self.policy
+        if policy is None:  # no GP could be fitted yet: the initial distribution (fallback 3)
+            means, covariances, _ = self._ask_prior(contexts)
+            return means, covariances, dict.fromkeys(
+                ("gp_variance_min", "gp_variance_max", "gp_variance_bound_max",
+                 "gp_variance_exact"), 0.0)
+        queries = (contexts - policy.context_mean) / policy.context_std
+        with threadpool_limits(self.config.gp_threads, user_api="blas"):
+            mean_y, variance, bound = policy.gp.predict(queries)
+        means = policy.theta_mean + policy.theta_scale * mean_y
+        q, d = means.shape
+        covariances = np.zeros((q, d, d))
+        diag = np.arange(d)
+        covariances[:, diag, diag] = policy.theta_scale**2 * variance[:, None]
+        return means, covariances, {
+            "gp_variance_min": float(variance.min()), "gp_variance_max": float(variance.max()),
+            "gp_variance_bound_max": float(bound.max()),
+            "gp_variance_exact": float(np.sum(bound == 0)),
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        """Warm starts: the global weighting's state and the GP hyperparameters xi."""
+        state: dict[str, Any] = {f"global_{k}": v for k, v in self.weighting.state_dict().items()}
+        state["gp_xi"] = self.xi.tolist()
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what ``state_dict`` returned."""
+        prefix = "global_"
+        self.weighting.load_state_dict(
+            {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)})
+        self.xi = np.asarray(state["gp_xi"], dtype=np.float64)

@@ -1,0 +1,148 @@
+"""The hybrid learner: global weights, local fit (paper Alg. 3, Sec. III-C; spec algorithms.md
+Sec. 7, Sec. 8.1)::
+
+    weighting step:           Optimize the dual function g for eta and alpha
+                              Compute the global sample weights d^k
+    for episode k = 1, ..., samples:
+        policy fitting step:  Fit local generalizing policy pi_j(theta | c_j)
+                              Sample and execute parameters from pi_j(theta | c_j)
+
+The weighting call of the memory-based learner (Alg. 2) moves out of the query loop into ``tell``
+(``npss.global_weights.GlobalWeighting``, the eager learner's global dual); ``ask`` times the
+fitting step (locality, the combination u, local linear Gaussian, CECER) and ``Learner.ask``
+samples theta* ~ N(mu, Sigma*) outside it. The paper does not say how the global weights d and the
+locality combine; the default (spec Sec. 7) is the Nadaraya-Watson conditional of the reweighted
+joint, u_j = q_j d / sum_i q_ji d_i, the memory learner's p with the local dual replaced by the
+global one. Entropy control (CECER with Sigma_old(c*) from q) is kept. The per-query KL(u || q) is
+not bounded by epsilon (only the global average is), so it is reported per query.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from npss.global_weights import GlobalWeighting, GlobalWeightingConfig
+from npss.learners.base import Learner, Timer
+from npss.local_fit import (
+    FIT_DIAGNOSTICS,
+    LocalFitConfig,
+    MemoryArrays,
+    concatenate_policies,
+    fit_diagnostics,
+    fit_local,
+    prepare_memory,
+    query_chunks,
+)
+from npss.locality import (
+    LOCALITY_DIAGNOSTICS,
+    Locality,
+    LocalityConfig,
+    adaptive_locality,
+    locality_diagnostics,
+    reweight,
+)
+from npss.preprocessing import box_normalise
+from npss.samples import Array, Samples
+
+WEIGHTING_DIAGNOSTICS = ("kl_u_mean", "kl_u_max", "ess_u_min", "ess_u_median")
+
+
+@dataclass(frozen=True)
+class HybridConfig(LocalityConfig, LocalFitConfig, GlobalWeightingConfig):
+    """Hyperparameters of the hybrid learner: the locality kernel, the local fit and the global
+    dual (every value is a default, not from the paper; spec Sec. 10)."""
+
+    weighting_threads: int = 1
+    """BLAS threads of the global weighting call in ``tell`` (0: the BLAS default). Default (not
+    from the paper): measured on this 2-core machine at n = 3000, the Nystrom eigendecomposition
+    (500 x 500) took 0.02 s or, intermittently, 3.8 s with 2 threads; with 1 thread the whole
+    weighting call stayed at 0.08-0.12 s in every run."""
+
+    def __post_init__(self) -> None:
+        if int(self.weighting_threads) < 0:
+            raise ValueError(
+                f"learner.weighting_threads must be >= 0, got {self.weighting_threads}"
+            )
+        super().__post_init__()
+
+
+def weighting_record(locality: Locality, kl: Array, ess: Array) -> dict[str, Array]:
+    """The per-query quantities (arrays) behind the ask diagnostics of one query chunk."""
+    return {
+        "ess_q": locality.ess, "widenings": locality.widenings, "bandwidth": locality.bandwidth,
+        "kl_u": kl, "ess_u": ess,
+    }
+
+
+def weighting_diagnostics(records: list[dict[str, Array]]) -> dict[str, float]:
+    """Summaries over all queries (keys WEIGHTING_DIAGNOSTICS and LOCALITY_DIAGNOSTICS)."""
+    r = {key: np.concatenate([record[key] for record in records]) for key in records[0]}
+    return {
+        **locality_diagnostics(r["ess_q"], r["widenings"], r["bandwidth"]),
+        "kl_u_mean": float(r["kl_u"].mean()),
+        "kl_u_max": float(r["kl_u"].max()),
+        "ess_u_min": float(r["ess_u"].min()),
+        "ess_u_median": float(np.median(r["ess_u"])),
+    }
+
+
+class HybridLearner(Learner):
+    """Alg. 3: the global dual once per iteration, then per query a locally weighted linear
+    Gaussian on u = normalise(q * d) with CECER."""
+
+    name: ClassVar[str] = "hybrid"
+    Config: ClassVar[type] = HybridConfig
+    diagnostic_keys: ClassVar[tuple[str, ...]] = (
+        GlobalWeighting.diagnostic_keys
+        + LOCALITY_DIAGNOSTICS + WEIGHTING_DIAGNOSTICS + FIT_DIAGNOSTICS
+    )
+
+    def __init__(self, task: Any, config: HybridConfig | None = None) -> None:
+        super().__init__(task, config)
+        self.memory: MemoryArrays | None = None
+        self.weighting = GlobalWeighting(
+            self.config, task.context_low, task.context_high, task.param_dim
+        )
+        self.log_d: Array | None = None
+
+    def _tell(self, samples: Samples, timer: Timer) -> dict[str, float]:
+        self.memory = prepare_memory(samples, self.task.context_low, self.task.context_high)
+        threads = int(self.config.weighting_threads) or None
+        with timer("t_weighting"), threadpool_limits(threads, user_api="blas"):
+            d, diagnostics = self.weighting(samples.contexts, samples.returns)
+        self.log_d = np.log(np.maximum(d, np.finfo(np.float64).tiny))
+        return diagnostics
+
+    def _ask(
+        self, contexts: Array, rng: np.random.Generator, timer: Timer
+    ) -> tuple[Array, Array, dict[str, float]]:
+        cfg, memory = self.config, self.memory
+        if contexts.shape[0] == 0:
+            raise ValueError("hybrid learner: ask needs at least one context")
+        queries = box_normalise(contexts, self.task.context_low, self.task.context_high)
+        min_ess = cfg.min_ess_q_per_dim * self.task.param_dim
+        parts, records = [], []
+        for rows in query_chunks(queries.shape[0], cfg.query_chunk):
+            with timer("t_fitting"):
+                locality = adaptive_locality(queries[rows], memory.contexts, cfg, min_ess)
+                weights, kl, ess = reweight(locality, self.log_d)
+                parts.append(fit_local(memory, weights, locality.q, queries[rows], cfg))
+            records.append(weighting_record(locality, kl, ess))
+        policies = concatenate_policies(parts)
+        diagnostics = weighting_diagnostics(records)
+        return policies.mean, policies.covariance, {**diagnostics, **fit_diagnostics(policies)}
+
+    def state_dict(self) -> dict[str, Any]:
+        """The global weighting's warm starts (eta, selected l_V and lambda_V, call counter)."""
+        return {f"global_{key}": value for key, value in self.weighting.state_dict().items()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what ``state_dict`` returned."""
+        prefix = "global_"
+        self.weighting.load_state_dict(
+            {key[len(prefix):]: value for key, value in state.items() if key.startswith(prefix)}
+        )

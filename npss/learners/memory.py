@@ -1,0 +1,150 @@
+"""The memory-based learner: local CECER (paper Alg. 2, Sec. III-B; spec algorithms.md Sec. 6,
+Sec. 8.1)::
+
+    for episode j = 1, ..., samples:
+        weighting step:       Compute locality weightings w_j^k
+                              Optimize local dual function g_j for eta and nu
+                              Compute the local sample weights d_j^k
+        policy fitting step:  Fit local generalizing policy pi_j(theta | c_j)
+                              Sample and execute parameters from pi_j(theta | c_j)
+
+All episodes of an iteration read the memory as it stood at the iteration's start (spec Sec. 2),
+so the episode loop runs batched over the queries, in chunks of ``query_chunk``. ``tell`` keeps the
+memory and its query-independent arrays (untimed: no weighting or fitting happens there); ``ask``
+times the weighting step (locality, local duals) and the fitting step (local linear Gaussian,
+CECER); ``Learner.ask`` samples theta* ~ N(mu, Sigma*) outside both. The paper leaves open the
+kernel, the features of the local dual and all values: the kernel is a Gaussian on box-normalised
+contexts with an adaptive bandwidth (``LocalityConfig``), the local dual uses linear features
+phi = c^ - c-bar (``LocalDualConfig``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from npss.learners.base import Learner, Timer
+from npss.local_dual import (
+    LocalDualConfig,
+    LocalDualSolution,
+    capped_epsilon,
+    reference_solution,
+    solve_local_duals,
+)
+from npss.local_fit import (
+    FIT_DIAGNOSTICS,
+    LocalFitConfig,
+    MemoryArrays,
+    concatenate_policies,
+    fit_diagnostics,
+    fit_local,
+    prepare_memory,
+    query_chunks,
+)
+from npss.locality import (
+    LOCALITY_DIAGNOSTICS,
+    Locality,
+    LocalityConfig,
+    adaptive_locality,
+    locality_diagnostics,
+)
+from npss.preprocessing import box_normalise
+from npss.samples import Array, Samples
+
+WEIGHTING_DIAGNOSTICS = (
+    "eta_median", "eta_min", "kl_mean", "kl_max", "kl_error_max", "epsilon_min", "ess_p_min",
+    "ess_p_median", "dual_iters_mean", "dual_iters_max", "dual_unconverged", "eta_at_bound",
+    "degenerate_returns",
+)
+
+
+@dataclass(frozen=True)
+class MemoryConfig(LocalityConfig, LocalDualConfig, LocalFitConfig):
+    """Hyperparameters of the memory-based learner: the locality kernel, the local dual and the
+    local fit (every value is a default, not from the paper; spec Sec. 10)."""
+
+
+def local_weights(
+    memory: MemoryArrays, locality: Locality, config: MemoryConfig
+) -> LocalDualSolution:
+    """Alg. 2 weighting step after the locality: the local duals, or p = q for degenerate
+    returns (spec Sec. 9 item 13)."""
+    epsilon = capped_epsilon(config.epsilon, locality.ess)
+    if memory.degenerate:
+        return reference_solution(
+            locality.q, locality.ess, epsilon, config.eta_max, memory.features.shape[1]
+        )
+    return solve_local_duals(
+        locality.log_q, memory.returns, memory.features, epsilon, config, q=locality.q
+    )
+
+
+def weighting_record(locality: Locality, dual: LocalDualSolution) -> dict[str, Array]:
+    """The per-query quantities (arrays) behind the weighting diagnostics of one query chunk."""
+    return {
+        "ess_q": locality.ess, "widenings": locality.widenings, "bandwidth": locality.bandwidth,
+        "eta": dual.eta, "kl": dual.kl, "epsilon": dual.epsilon, "ess_p": dual.ess,
+        "iterations": dual.iterations, "converged": dual.converged,
+        "eta_at_bound": dual.eta_at_bound,
+    }
+
+
+def weighting_diagnostics(records: list[dict[str, Array]], degenerate: bool) -> dict[str, float]:
+    """Summaries over all queries (keys WEIGHTING_DIAGNOSTICS and LOCALITY_DIAGNOSTICS)."""
+    r = {key: np.concatenate([record[key] for record in records]) for key in records[0]}
+    return {
+        **locality_diagnostics(r["ess_q"], r["widenings"], r["bandwidth"]),
+        "eta_median": float(np.median(r["eta"])),
+        "eta_min": float(r["eta"].min()),
+        "kl_mean": float(r["kl"].mean()),
+        "kl_max": float(r["kl"].max()),
+        "kl_error_max": float(np.abs(r["kl"] - r["epsilon"]).max()) if not degenerate else 0.0,
+        "epsilon_min": float(r["epsilon"].min()),
+        "ess_p_min": float(r["ess_p"].min()),
+        "ess_p_median": float(np.median(r["ess_p"])),
+        "dual_iters_mean": float(r["iterations"].mean()),
+        "dual_iters_max": float(r["iterations"].max()),
+        "dual_unconverged": float(np.count_nonzero(~r["converged"])),
+        "eta_at_bound": float(np.count_nonzero(r["eta_at_bound"])),
+        "degenerate_returns": float(degenerate),
+    }
+
+
+class MemoryLearner(Learner):
+    """Alg. 2: per query, locality, local dual in (eta, nu), local linear Gaussian with CECER."""
+
+    name: ClassVar[str] = "memory"
+    Config: ClassVar[type] = MemoryConfig
+    diagnostic_keys: ClassVar[tuple[str, ...]] = (
+        LOCALITY_DIAGNOSTICS + WEIGHTING_DIAGNOSTICS + FIT_DIAGNOSTICS
+    )
+
+    def __init__(self, task: Any, config: MemoryConfig | None = None) -> None:
+        super().__init__(task, config)
+        self.memory: MemoryArrays | None = None
+
+    def _tell(self, samples: Samples, timer: Timer) -> dict[str, float]:
+        self.memory = prepare_memory(samples, self.task.context_low, self.task.context_high)
+        return {}
+
+    def _ask(
+        self, contexts: Array, rng: np.random.Generator, timer: Timer
+    ) -> tuple[Array, Array, dict[str, float]]:
+        cfg, memory = self.config, self.memory
+        if contexts.shape[0] == 0:
+            raise ValueError("memory learner: ask needs at least one context")
+        queries = box_normalise(contexts, self.task.context_low, self.task.context_high)
+        min_ess = cfg.min_ess_q_per_dim * self.task.param_dim
+        parts, records = [], []
+        for rows in query_chunks(queries.shape[0], cfg.query_chunk):
+            with timer("t_weighting"):
+                locality = adaptive_locality(queries[rows], memory.contexts, cfg, min_ess)
+                weights = local_weights(memory, locality, cfg)
+            with timer("t_fitting"):
+                parts.append(fit_local(memory, weights.weights, locality.q, queries[rows], cfg))
+            records.append(weighting_record(locality, weights))
+        policies = concatenate_policies(parts)
+        diagnostics = weighting_diagnostics(records, memory.degenerate)
+        return policies.mean, policies.covariance, {**diagnostics, **fit_diagnostics(policies)}

@@ -1,0 +1,292 @@
+"""The local REPS duals of the memory-based learner, all Q queries in one batched damped Newton
+(Alg. 2 "Optimize local dual function g_j for eta and nu"; spec algorithms.md Sec. 3, Sec. 6.3
+step 2, Sec. 8.1 step 2, Sec. 8.2, Sec. 9 item 4).
+
+For query j with locality q_j (a row of log q), standardised returns R~ and the linear features
+phi = c^ - mean(c^) (no constant; the constant is redundant with sum p = 1)::
+
+    delta_i = R~_i - nu^T phi_i,     phi-hat_j = sum_i q_ji phi_i
+    g_j(eta, nu) = eta eps_j + nu^T phi-hat_j + eta log sum_i q_ji exp(delta_i / eta)
+    p_ji = q_ji exp(delta_i / eta) / sum_k q_jk exp(delta_k / eta)
+
+with eps_j = min(eps, 1/2 log ESS_q,j) so that no single neighbour can absorb the KL budget
+(Sec. 9 item 4). Gradient and Hessian are the moments of (delta / eta^{3/2}, phi / eta^{1/2})
+under p (Sec. 3.6), one GEMM of p with the per-sample moments of z = [R~, phi]. Each Newton step
+is limited by a fraction-to-boundary rule so that eta_min < eta < eta_max and by a cap on how far
+eta may shrink in one step, and Armijo backtracking runs only on the rows that are still active.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from npss.regression import packed_indices
+from npss.samples import Array
+
+
+@dataclass(frozen=True)
+class LocalDualConfig:
+    """The local dual and its Newton solver (spec Sec. 6.3 step 2 and Sec. 10)."""
+
+    epsilon: float = 1.0
+    """Local KL bound eps (capped per query at 1/2 log ESS_q). Default (not from the paper):
+    measured ESS_p median 48 at eps = 1 (spec Sec. 10, range 0.5-1.5)."""
+    eta0: float = 1.0
+    """Start value of eta for every query, every iteration. Default (not from the paper): eta is
+    O(1) on standardised returns (spec Sec. 10). Warm-starting from the previous iteration's
+    median eta was measured to need more Newton steps (4-9 instead of 3-6), so there is none."""
+    eta_min: float = 1e-6
+    """Lower bound of eta. Default (not from the paper): reaching it signals collapse."""
+    eta_max: float = 1e6
+    """Upper bound of eta. Default (not from the paper): the spec's eta bounds [1e-6, 1e6]."""
+    newton_tol: float = 1e-7
+    """Stop a query when ||grad g|| < newton_tol. Default (not from the paper), spec Sec. 10."""
+    newton_max_iter: int = 50
+    """Newton iteration cap. Default (not from the paper): ~7x the measured 7 iterations."""
+    fraction_to_boundary: float = 0.99
+    """A step moves eta at most this fraction of the way to its bound. Default (not from the
+    paper), spec Sec. 8.2: keeps eta > eta_min without a log transform."""
+    eta_max_shrink: float = 5.0
+    """A Newton step divides eta by at most this factor. Default (not from the paper): the
+    quadratic model underestimates the curvature Var_p(delta) / eta^3 below the current eta, and
+    an overshoot to tiny eta makes p one-hot and the Hessian vanish. Measured on 600 queries over
+    FIFO-like synthetic memories (n = 300-3000, D = 30): 8-36 stalled duals and 7.6-9.5 mean
+    iterations without the cap; none and 4.3-5.1 mean iterations with 5 (3: 5.7-5.9, 10: 4.6-6.4).
+    """
+    armijo: float = 1e-4
+    """Armijo sufficient-decrease constant. Default (not from the paper): the textbook value."""
+    max_backtracks: int = 30
+    """Step halvings before a query is declared stalled. Default (not from the paper)."""
+    dual_threads: int = 1
+    """BLAS threads while solving the local duals (0: the BLAS default). Default (not from the
+    paper): their GEMMs are thin (k = 1 + d_c) and the time goes to elementwise exp; measured on
+    this 2-core machine, 2 threads were ~10 % faster when idle but ~3x slower while one other
+    process ran (e.g. parallel trials)."""
+
+    def __post_init__(self) -> None:
+        for key in ("epsilon", "eta0", "eta_min", "newton_tol"):
+            if not float(getattr(self, key)) > 0:
+                raise ValueError(f"learner.{key} must be > 0, got {getattr(self, key)}")
+        if not self.eta_min < self.eta0 < self.eta_max:
+            raise ValueError(
+                f"learner.eta0 must lie in (eta_min, eta_max) = ({self.eta_min}, {self.eta_max}),"
+                f" got {self.eta0}"
+            )
+        if not self.eta_max_shrink > 1:
+            raise ValueError(f"learner.eta_max_shrink must be > 1, got {self.eta_max_shrink}")
+        if not 0 < self.fraction_to_boundary < 1 or not 0 < self.armijo < 0.5:
+            raise ValueError(
+                "learner.fraction_to_boundary must be in (0, 1) and learner.armijo in (0, 0.5), "
+                f"got {self.fraction_to_boundary} and {self.armijo}"
+            )
+        for key in ("newton_max_iter", "max_backtracks"):
+            if int(getattr(self, key)) < 1:
+                raise ValueError(f"learner.{key} must be >= 1, got {getattr(self, key)}")
+        if int(self.dual_threads) < 0:
+            raise ValueError(f"learner.dual_threads must be >= 0, got {self.dual_threads}")
+        parent = getattr(super(), "__post_init__", None)
+        if parent is not None:
+            parent()
+
+
+@dataclass(frozen=True)
+class LocalDualSolution:
+    """Per query (Q rows): eta (Q,), nu (Q, d_c), weights p (Q, n), KL(p||q) (Q,), ESS_p (Q,),
+    the bound eps_j used (Q,), Newton iterations (Q,) int, converged / eta_at_bound (Q,) bool and
+    the final gradient norm (Q,)."""
+
+    eta: Array
+    nu: Array
+    weights: Array
+    kl: Array
+    ess: Array
+    epsilon: Array
+    iterations: np.ndarray
+    converged: np.ndarray
+    eta_at_bound: np.ndarray
+    grad_norm: Array
+
+
+def capped_epsilon(epsilon: float, ess_q: Array) -> Array:
+    """eps_j = min(eps, 1/2 log ESS_q,j) (Q,): then max_i q_ji <= exp(-eps_j) (Sec. 9 item 4)."""
+    return np.minimum(float(epsilon), 0.5 * np.log(np.maximum(ess_q, 1.0)))
+
+
+@dataclass(frozen=True)
+class _Problem:
+    """The data of the duals: z = [R~, phi] (n, k) and its moment columns [z, packed z z^T]."""
+
+    z: Array
+    z_moments: Array
+
+
+def _problem(returns: Array, features: Array) -> _Problem:
+    z = np.concatenate([returns[:, None], features], axis=1)
+    rows, cols, _ = packed_indices(z.shape[1])
+    return _Problem(z, np.concatenate([z, z[:, rows] * z[:, cols]], axis=1))
+
+
+def _evaluate(x: Array, log_q: Array, problem: _Problem, phi_hat: Array, eps: Array) -> tuple:
+    """Dual value (m,), gradient (m, k), Hessian (m, k, k), unnormalised weights
+    q exp(delta / eta - peak) (m, n), their row sums (m,) and KL (m,) at x = [eta, nu] (m, k)
+    for the rows of log q (m, n); k = 1 + d_c."""
+    eta, nu = x[:, 0], x[:, 1:]
+    direction = np.concatenate([np.ones((x.shape[0], 1)), -nu], axis=1)  # delta = direction . z
+    ell = (direction / eta[:, None]) @ problem.z.T  # delta / eta (m, n) in one GEMM
+    ell += log_q
+    peak = ell.max(axis=1)
+    ell -= peak[:, None]
+    np.exp(ell, out=ell)
+    total = ell.sum(axis=1)
+    log_partition = peak + np.log(total)  # log sum_i q_i exp(delta_i / eta)
+    moments = (ell @ problem.z_moments) / total[:, None]  # E_p of [z, z z^T]
+    k = x.shape[1]
+    mean_z = moments[:, :k]
+    cov_z = moments[:, k:][:, packed_indices(k)[2]] - mean_z[:, :, None] * mean_z[:, None, :]
+    mean_delta = np.einsum("mk,mk->m", direction, mean_z)
+    cov_delta_z = np.einsum("mkl,ml->mk", cov_z, direction)
+    var_delta = np.einsum("mk,mk->m", cov_delta_z, direction)
+    kl = mean_delta / eta - log_partition
+    value = eta * eps + np.einsum("mk,mk->m", nu, phi_hat) + eta * log_partition
+    grad = np.concatenate([(eps - kl)[:, None], phi_hat - mean_z[:, 1:]], axis=1)
+    hess = np.empty((x.shape[0], k, k))
+    hess[:, 0, 0] = var_delta / eta**3
+    hess[:, 0, 1:] = hess[:, 1:, 0] = cov_delta_z[:, 1:] / eta[:, None] ** 2
+    hess[:, 1:, 1:] = cov_z[:, 1:, 1:] / eta[:, None, None]
+    return value, grad, hess, ell, total, kl
+
+
+def _newton_direction(grad: Array, hess: Array) -> Array:
+    """-(H + mu I)^{-1} grad with a small relative damping mu; gradient descent if singular."""
+    k = grad.shape[1]
+    mu = 1e-10 * np.trace(hess, axis1=1, axis2=2) / k + 1e-12
+    try:
+        step = -np.linalg.solve(hess + mu[:, None, None] * np.eye(k), grad[:, :, None])[..., 0]
+    except np.linalg.LinAlgError:
+        step = -grad
+    bad = ~np.all(np.isfinite(step), axis=1) | (np.einsum("mk,mk->m", step, grad) >= 0)
+    step[bad] = -grad[bad]
+    return step
+
+
+def _max_step(eta: Array, step_eta: Array, config: LocalDualConfig) -> Array:
+    """Step lengths (m,) keeping eta inside (eta_min, eta_max) by the fraction-to-boundary rule
+    and above eta / eta_max_shrink."""
+    frac = config.fraction_to_boundary
+    lowest = np.maximum(eta / config.eta_max_shrink, eta - frac * (eta - config.eta_min))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        down = np.where(step_eta < 0, (eta - lowest) / -step_eta, np.inf)
+        up = np.where(step_eta > 0, frac * (config.eta_max - eta) / step_eta, np.inf)
+    return np.minimum(1.0, np.minimum(down, up))
+
+
+@dataclass
+class _Iterates:
+    """The Newton iterates x = [eta, nu] (Q, k) of all duals and their evaluations, updated in
+    place row by row: value, grad, hess, unnormalised weights, their row sums, KL."""
+
+    x: Array
+    value: Array
+    grad: Array
+    hess: Array
+    weights: Array
+    totals: Array
+    kl: Array
+
+    def accept(self, rows: np.ndarray, trial: Array, evaluation: tuple, ok: np.ndarray) -> None:
+        keep = slice(None) if ok.all() else ok  # avoid copying (m, n) arrays twice
+        names = ("x", "value", "grad", "hess", "weights", "totals", "kl")
+        for name, new in zip(names, (trial, *evaluation), strict=True):
+            getattr(self, name)[rows[keep]] = new[keep]
+
+
+def _armijo(
+    it: _Iterates, rows: np.ndarray, step: Array, log_q: Array, problem: _Problem,
+    phi_hat: Array, epsilon: Array, config: LocalDualConfig,
+) -> np.ndarray:
+    """Backtracking from the longest admissible step along ``step`` (m, k) for ``rows``,
+    evaluating only the still-pending rows; returns the rows that found no acceptable step."""
+    alpha = _max_step(it.x[rows, 0], step[:, 0], config)
+    slope = np.einsum("mk,mk->m", it.grad[rows], step)
+    pending = np.arange(rows.size)
+    for _ in range(int(config.max_backtracks)):
+        r = rows[pending]
+        trial = it.x[r] + alpha[pending, None] * step[pending]
+        evaluation = _evaluate(trial, log_q[r], problem, phi_hat[r], epsilon[r])
+        decrease = it.value[r] + config.armijo * alpha[pending] * slope[pending]
+        ok = np.isfinite(evaluation[0]) & (evaluation[0] <= decrease)
+        it.accept(r, trial, evaluation, ok)
+        pending = pending[~ok]
+        alpha[pending] *= 0.5
+        if pending.size == 0:
+            break
+    return rows[pending]
+
+
+def solve_local_duals(
+    log_q: Array,
+    returns: Array,
+    features: Array,
+    epsilon: Array,
+    config: LocalDualConfig,
+    q: Array | None = None,
+) -> LocalDualSolution:
+    """Solve the Q local duals. log_q (Q, n) row-normalised, returns R~ (n,), features phi (n, d_c)
+    centred, epsilon (Q,) per-query bounds (already capped), q = exp(log q) (Q, n) if the caller
+    has it already. Every dual starts at eta = config.eta0, nu = 0."""
+    with threadpool_limits(int(config.dual_threads) or None, user_api="blas"):
+        return _solve(log_q, returns, features, epsilon, config, q)
+
+
+def _solve(
+    log_q: Array, returns: Array, features: Array, epsilon: Array, config: LocalDualConfig,
+    q: Array | None,
+) -> LocalDualSolution:
+    problem = _problem(np.asarray(returns, dtype=np.float64), np.asarray(features, np.float64))
+    phi_hat = (np.exp(log_q) if q is None else q) @ problem.z[:, 1:]
+    x = np.zeros((log_q.shape[0], problem.z.shape[1]))
+    x[:, 0] = config.eta0
+    it = _Iterates(x, *_evaluate(x, log_q, problem, phi_hat, epsilon))
+    iterations = np.zeros(log_q.shape[0], dtype=np.int64)
+    stalled = np.zeros(log_q.shape[0], dtype=bool)
+    for _ in range(int(config.newton_max_iter)):
+        rows = np.flatnonzero((np.linalg.norm(it.grad, axis=1) >= config.newton_tol) & ~stalled)
+        if rows.size == 0:
+            break
+        iterations[rows] += 1
+        step = _newton_direction(it.grad[rows], it.hess[rows])
+        stalled[_armijo(it, rows, step, log_q, problem, phi_hat, epsilon, config)] = True
+    grad_norm = np.linalg.norm(it.grad, axis=1)
+    eta = it.x[:, 0]
+    weights = it.weights
+    weights /= it.totals[:, None]  # the solver's own array: normalise in place
+    return LocalDualSolution(
+        eta=eta,
+        nu=it.x[:, 1:],
+        weights=weights,
+        kl=it.kl,
+        ess=1.0 / np.einsum("ij,ij->i", weights, weights),
+        epsilon=np.asarray(epsilon, dtype=np.float64),
+        iterations=iterations,
+        converged=grad_norm < config.newton_tol,
+        eta_at_bound=(eta <= 2.0 * config.eta_min) | (eta >= 0.5 * config.eta_max),
+        grad_norm=grad_norm,
+    )
+
+
+def reference_solution(
+    q: Array, ess_q: Array, epsilon: Array, eta_max: float, context_dim: int
+) -> LocalDualSolution:
+    """p = q (Q, n) without solving, for degenerate (all-equal) returns (spec Sec. 9 item 13);
+    eta is reported as eta_max, the limit in which the dual's weights equal q, and nu = 0."""
+    count = q.shape[0]
+    zeros = np.zeros(count)
+    return LocalDualSolution(
+        eta=np.full(count, float(eta_max)), nu=np.zeros((count, context_dim)), weights=q, kl=zeros,
+        ess=np.asarray(ess_q, dtype=np.float64), epsilon=np.asarray(epsilon, dtype=np.float64),
+        iterations=np.zeros(count, dtype=np.int64), converged=np.ones(count, dtype=bool),
+        eta_at_bound=np.zeros(count, dtype=bool), grad_norm=zeros,
+    )

@@ -1,0 +1,164 @@
+"""Locality weights of the memory-based and hybrid learners (Alg. 2 "Compute locality
+weightings w_j^k"; spec algorithms.md Sec. 6.3 step 1, Sec. 8.1 step 1, Sec. 9 item 5).
+
+The paper does not give the kernel. The default is a Gaussian on box-normalised contexts c^, the
+usual choice in locally weighted regression (Atkeson, paper ref. 9)::
+
+    log w_ji = -1/2 ||c^_i - c^*_j||^2 / h_j^2,   log q_ji = log w_ji - logsumexp_i(log w_ji)
+    ESS_q,j  = 1 / sum_i q_ji^2
+
+for all Q queries at once: the squared distances are one GEMM expansion (Q, n), everything stays in
+the log domain so that far queries, whose raw w all underflow, still get a normalised q. The
+bandwidth h_j adapts per query (Sec. 6.3): start at h0, widen by a factor while ESS_q,j is below
+its target (at most a few times, h <= h_max); only the rows that widen are renormalised.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from npss.samples import Array
+
+
+@dataclass(frozen=True)
+class LocalityConfig:
+    """Locality kernel and adaptive bandwidth (spec Sec. 6.3 step 1 and Sec. 10)."""
+
+    bandwidth: float = 0.15
+    """h0, the Gaussian locality bandwidth per context dimension in box units. Default (not from
+    the paper): an interior query then has ESS_q ~ 450 at n = 3000, d_c = 3 (spec Sec. 6.3)."""
+    adapt_bandwidth: bool = True
+    """Widen h per query until ESS_q reaches its target. Default (not from the paper): corner
+    queries have ~1/8 of the interior ESS_q and would otherwise collapse (spec Sec. 6.3)."""
+    bandwidth_growth: float = 1.2
+    """Factor by which h widens per step. Default (not from the paper), spec Sec. 6.3."""
+    bandwidth_max_widenings: int = 5
+    """At most this many widening steps per query. Default (not from the paper), spec Sec. 6.3."""
+    bandwidth_max: float = 0.5
+    """Upper limit of h in box units. Default (not from the paper): keeps the fit local."""
+    min_ess_q_per_dim: float = 4.0
+    """Target ESS_q >= min_ess_q_per_dim * D (120 for D = 30). Default (not from the paper):
+    enough neighbours for a D-dimensional covariance (spec Sec. 6.3)."""
+
+    def __post_init__(self) -> None:
+        positive = ("bandwidth", "bandwidth_max", "min_ess_q_per_dim")
+        for key in positive:
+            if not float(getattr(self, key)) > 0:
+                raise ValueError(f"learner.{key} must be > 0, got {getattr(self, key)}")
+        if not self.bandwidth_growth > 1:
+            raise ValueError(f"learner.bandwidth_growth must be > 1, got {self.bandwidth_growth}")
+        if int(self.bandwidth_max_widenings) < 0:
+            raise ValueError(
+                f"learner.bandwidth_max_widenings must be >= 0, got {self.bandwidth_max_widenings}"
+            )
+        parent = getattr(super(), "__post_init__", None)
+        if parent is not None:
+            parent()
+
+
+@dataclass(frozen=True)
+class Locality:
+    """Locality of Q queries over n samples: log q (Q, n) row-normalised, q = exp(log q) (Q, n),
+    ESS_q (Q,), the bandwidth h used per query (Q,) and how often it was widened (Q,) int."""
+
+    log_q: Array
+    q: Array
+    ess: Array
+    bandwidth: Array
+    widenings: np.ndarray
+
+
+def squared_distances(queries: Array, contexts: Array) -> Array:
+    """||c*_j - c_i||^2 for queries (Q, d) and contexts (n, d) by the expansion
+    ||a||^2 + ||b||^2 - 2 a.b as one GEMM (no (Q, n, d) temporary): (Q, n). The GEMM is only d
+    deep, so it runs on one BLAS thread (measured: 2 threads gained nothing when the machine was
+    idle and were several times slower while another process ran)."""
+    centre = contexts.mean(axis=0)  # centring keeps the expansion's cancellation small
+    a, b = queries - centre, contexts - centre
+    with threadpool_limits(1, user_api="blas"):
+        distances = a @ b.T
+    distances *= -2.0
+    distances += np.einsum("ij,ij->i", a, a)[:, None]
+    distances += np.einsum("ij,ij->i", b, b)[None, :]
+    return np.maximum(distances, 0.0, out=distances)
+
+
+def _normalise_in_place(log_w: Array) -> tuple[Array, Array, Array]:
+    """normalise_log_weights, overwriting the caller's own temporary log_w with log q."""
+    log_w -= log_w.max(axis=1, keepdims=True)
+    q = np.exp(log_w)
+    total = q.sum(axis=1, keepdims=True)
+    q /= total
+    log_w -= np.log(total)
+    return log_w, q, 1.0 / np.einsum("ij,ij->i", q, q)
+
+
+def normalise_log_weights(log_w: Array) -> tuple[Array, Array, Array]:
+    """Row-normalise log weights (Q, n) in the log domain: (log q, q, ESS_q = 1/sum q^2)."""
+    return _normalise_in_place(np.array(log_w, dtype=np.float64))
+
+
+def _gaussian(distances: Array, bandwidth: Array) -> tuple[Array, Array, Array]:
+    """Normalised Gaussian locality for squared distances (m, n) and bandwidths (m,)."""
+    return _normalise_in_place(distances * (-0.5 / bandwidth[:, None] ** 2))
+
+
+def adaptive_locality(
+    queries: Array, contexts: Array, config: LocalityConfig, min_ess: float
+) -> Locality:
+    """Locality of box-normalised queries (Q, d_c) over box-normalised contexts (n, d_c), with the
+    bandwidth widened per query until ESS_q >= min_ess (spec Sec. 6.3), when adaptation is on."""
+    distances = squared_distances(queries, contexts)
+    bandwidth = np.full(queries.shape[0], float(config.bandwidth))
+    widenings = np.zeros(queries.shape[0], dtype=np.int64)
+    log_q, q, ess = _gaussian(distances, bandwidth)
+    steps = int(config.bandwidth_max_widenings) if config.adapt_bandwidth else 0
+    for _ in range(steps):  # at most a handful of passes, each over the failing rows only
+        rows = np.flatnonzero((ess < min_ess) & (bandwidth < config.bandwidth_max))
+        if rows.size == 0:
+            break
+        bandwidth[rows] = np.minimum(bandwidth[rows] * config.bandwidth_growth,
+                                     config.bandwidth_max)
+        widenings[rows] += 1
+        log_q[rows], q[rows], ess[rows] = _gaussian(distances[rows], bandwidth[rows])
+    return Locality(log_q, q, ess, bandwidth, widenings)
+
+
+#: Default (not from the paper): rows of q * d summing below this are redone in the log domain.
+UNDERFLOW = 1e-250
+
+
+def reweight(locality: Locality, log_d: Array) -> tuple[Array, Array, Array]:
+    """Hybrid weights u_j = q_j d / sum_i q_ji d_i (spec Sec. 7) from the global weights given as
+    log d (n,) (finite): (u (Q, n), KL(u_j || q_j) (Q,), ESS_u (Q,)).
+
+    q is already normalised, so the product is formed directly and KL = u.log d - log(q.d) is one
+    matrix-vector product; only rows whose sum underflows (every neighbour has a negligible
+    global weight) are redone in the log domain."""
+    u = locality.q * np.exp(log_d)
+    total = u.sum(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u /= total[:, None]
+        kl = u @ log_d - np.log(total)
+    low = np.flatnonzero(~(total > UNDERFLOW))
+    if low.size:
+        log_u, u[low], _ = _normalise_in_place(locality.log_q[low] + log_d)
+        kl[low] = np.einsum("ij,ij->i", u[low], log_u - locality.log_q[low])
+    return u, np.maximum(kl, 0.0), 1.0 / np.einsum("ij,ij->i", u, u)
+
+
+LOCALITY_DIAGNOSTICS = ("ess_q_min", "ess_q_median", "bandwidth_widened", "bandwidth_max")
+
+
+def locality_diagnostics(ess: Array, widenings: np.ndarray, bandwidth: Array) -> dict[str, float]:
+    """Per-query summaries of the locality (keys LOCALITY_DIAGNOSTICS): ESS_q, how many queries
+    had their bandwidth widened, and the widest bandwidth used."""
+    return {
+        "ess_q_min": float(ess.min()),
+        "ess_q_median": float(np.median(ess)),
+        "bandwidth_widened": float(np.count_nonzero(widenings)),
+        "bandwidth_max": float(bandwidth.max()),
+    }

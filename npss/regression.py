@@ -1,0 +1,236 @@
+"""Batched weighted linear-Gaussian fit: the policy-fitting step of local CECER, the hybrid and
+C-REPS (spec algorithms.md Sec. 4, Sec. 6.3 steps 3-4, Sec. 8.1 steps 3-4, Sec. 8.2).
+
+For each of Q weightings p_j (the rows of ``weights``, normalised to sum to 1) of the same n
+samples (x_i, theta_i)::
+
+    beta_j = (X^T P_j X + rho_j J)^{-1} X^T P_j Theta,     P_j = diag(p_j),  J = diag(penalise)
+    S_j    = sum_i p_ji r_ji r_ji^T,   r_ji = theta_i - beta_j^T x_i    (ML, around the new fit)
+
+All Q fits share one GEMM ``weights @ features`` over the memory (the moment form of Sec. 8.1).
+The targets are centred globally, theta~ = theta - mean(theta), and augmented with a column of
+ones, y = [theta~, 1], so that the moment expansion S = E[y y^T] - beta^T B - B^T beta +
+beta^T G beta does not cancel catastrophically (Sec. 8.2) and is exact for any inputs: the fit of
+the ones column, m = A^{-1} X^T p, is e_0 when X has an unpenalised constant column, and in general
+carries the part of the mean that the inputs do not absorb. S is symmetrised; rows that fail the
+check lambda_min(S) >= -tol tr(S) are recomputed exactly from residuals.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from npss.samples import Array
+
+#: Default (not from the paper), spec Sec. 10 "S PSD check": relative tolerance on lambda_min(S).
+PSD_TOLERANCE = 1e-10
+
+
+@dataclass(frozen=True)
+class Design:
+    """Query-independent arrays of a batched weighted fit over n samples.
+
+    inputs (n, k); centred targets theta~ (n, D); their mean (D,); ``features`` (n, F), the
+    per-sample products [vec(x x^T) | vec(x y^T) | packed(y y^T)] with y = [theta~, 1] (n, D+1).
+    """
+
+    inputs: Array
+    centred: Array
+    mean: Array
+    features: Array
+
+
+@dataclass(frozen=True)
+class Moments:
+    """Weighted moments per query: G = E_p[x x^T] (Q,k,k), B = E_p[x y^T] (Q,k,D+1),
+    M = E_p[y y^T] (Q,D+1,D+1), and the row sums of the unnormalised weights (Q,)."""
+
+    gram: Array
+    cross: Array
+    second: Array
+    row_sums: Array
+
+
+@dataclass(frozen=True)
+class LinearGaussianFit:
+    """beta (Q,k,D), covariance (Q,D,D), and which rows failed the PSD check of the moment form
+    and were recomputed exactly (Q,) bool."""
+
+    beta: Array
+    covariance: Array
+    recomputed: np.ndarray
+
+
+def packed_indices(dim: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Upper-triangle (rows, cols) of a dim x dim matrix and the (dim, dim) map from a full index
+    pair to its position in the packed vector of length dim (dim + 1) / 2."""
+    rows, cols = np.triu_indices(dim)
+    position = np.empty((dim, dim), dtype=np.intp)
+    position[rows, cols] = np.arange(rows.size)
+    position[cols, rows] = np.arange(rows.size)
+    return rows, cols, position
+
+
+def pack(matrices: Array) -> Array:
+    """Upper triangles of symmetric matrices (m, d, d) -> (m, d (d + 1) / 2)."""
+    m, d, _ = matrices.shape
+    rows, cols, _ = packed_indices(d)
+    return np.take(matrices.reshape(m, d * d), rows * d + cols, axis=1)  # take: ~5x faster here
+
+
+def unpack(packed: Array, dim: int) -> Array:
+    """Symmetric matrices (m, dim, dim) from their packed upper triangles (m, P)."""
+    position = packed_indices(dim)[2]
+    return np.take(packed, position.ravel(), axis=1).reshape(packed.shape[0], dim, dim)
+
+
+def prepare_design(inputs: Array, targets: Array) -> Design:
+    """The query-independent part of the fit: inputs (n, k), targets (n, D) -> Design."""
+    inputs = np.asarray(inputs, dtype=np.float64)
+    targets = np.asarray(targets, dtype=np.float64)
+    if inputs.ndim != 2 or targets.ndim != 2 or inputs.shape[0] != targets.shape[0]:
+        raise ValueError(
+            f"regression: inputs must be (n, k) and targets (n, D) with the same n, got "
+            f"{inputs.shape} and {targets.shape}"
+        )
+    if not (np.all(np.isfinite(inputs)) and np.all(np.isfinite(targets))):
+        raise ValueError("regression: inputs and targets must be finite")
+    n, k = inputs.shape
+    mean = targets.mean(axis=0)
+    centred = targets - mean
+    augmented = np.concatenate([centred, np.ones((n, 1))], axis=1)
+    rows, cols, _ = packed_indices(augmented.shape[1])
+    features = np.concatenate(
+        [
+            (inputs[:, :, None] * inputs[:, None, :]).reshape(n, k * k),
+            (inputs[:, :, None] * augmented[:, None, :]).reshape(n, -1),
+            np.take(augmented, rows, axis=1) * np.take(augmented, cols, axis=1),
+        ],
+        axis=1,
+    )
+    return Design(inputs, centred, mean, features)
+
+
+def weighted_moments(design: Design, weights: Array) -> Moments:
+    """Moments of the design under each row of weights (Q, n) (non-negative, any positive sum)."""
+    weights = np.asarray(weights, dtype=np.float64)
+    n, k = design.inputs.shape
+    if weights.ndim != 2 or weights.shape[1] != n:
+        raise ValueError(f"regression: weights must have shape (Q, {n}), got {weights.shape}")
+    row_sums = weights.sum(axis=1)
+    if not np.all(np.isfinite(row_sums)) or np.min(weights, initial=0.0) < 0:
+        raise ValueError("regression: weights must be finite and non-negative")
+    if not np.all(row_sums > 0):
+        raise ValueError("regression: every row of weights needs a positive sum")
+    # Moments are linear in the weights: normalise the (Q, F) result, not the (Q, n) weights.
+    moments = (weights @ design.features) / row_sums[:, None]
+    q, width = weights.shape[0], design.centred.shape[1] + 1
+    split = k * k + k * width
+    return Moments(
+        gram=moments[:, : k * k].reshape(q, k, k),
+        cross=moments[:, k * k : split].reshape(q, k, width),
+        second=unpack(moments[:, split:], width),
+        row_sums=row_sums,
+    )
+
+
+def _solve(matrices: Array, rhs: Array) -> Array:
+    """Batched solve of (Q,k,k) systems; exactly singular stacks fall back to the pseudo-inverse
+    (the minimum-norm solution, e.g. ridge 0 with a one-point neighbourhood)."""
+    try:
+        return np.linalg.solve(matrices, rhs)
+    except np.linalg.LinAlgError:
+        return np.linalg.pinv(matrices, hermitian=True) @ rhs
+
+
+def _exact_covariance(design: Design, weights: Array, beta_aug: Array) -> Array:
+    """S for one query from its residuals r = y - beta^T x (n, D+1) folded back to theta: (D, D)."""
+    d = design.centred.shape[1]
+    residuals = design.centred - design.inputs @ beta_aug[:, :d]
+    residuals += (1.0 - design.inputs @ beta_aug[:, d])[:, None] * design.mean
+    p = weights / weights.sum()
+    return (p[:, None] * residuals).T @ residuals
+
+
+def _fails_psd_check(covariance: Array, tolerance: float) -> np.ndarray:
+    """(Q,) bool: lambda_min(S) < -tolerance tr(S). One batched Cholesky of S + tolerance tr(S) I
+    decides for all rows at once when it succeeds (the usual case); eigvalsh only otherwise."""
+    shift = tolerance * np.abs(np.trace(covariance, axis1=1, axis2=2))
+    shift = np.where(shift == 0, np.finfo(np.float64).tiny, shift)  # zero S passes
+    try:
+        np.linalg.cholesky(covariance + shift[:, None, None] * np.eye(covariance.shape[1]))
+        return np.zeros(covariance.shape[0], dtype=bool)
+    except np.linalg.LinAlgError:
+        return np.linalg.eigvalsh(covariance)[:, 0] < -shift
+
+
+def solve_moments(
+    design: Design,
+    moments: Moments,
+    weights: Array,
+    ridge: Array,
+    penalise: np.ndarray,
+    psd_tolerance: float = PSD_TOLERANCE,
+) -> LinearGaussianFit:
+    """The Q fits from their moments. ridge (Q,) absolute values (or a scalar), penalise (k,) bool
+    mask of the ridge-penalised input columns; weights (Q, n) are needed for exact recomputes."""
+    q, k = moments.gram.shape[:2]
+    d = design.centred.shape[1]
+    ridge = np.asarray(ridge, dtype=np.float64)
+    if ridge.shape not in ((), (q,)):
+        raise ValueError(
+            f"regression: ridge must be a scalar or have shape ({q},), got {ridge.shape}"
+        )
+    ridge = np.broadcast_to(ridge, (q,))
+    penalise = np.asarray(penalise, dtype=bool)
+    if penalise.shape != (k,):
+        raise ValueError(f"regression: penalise must be a ({k},) bool mask, got {penalise.shape}")
+    if not np.all(np.isfinite(ridge)) or np.any(ridge < 0):
+        raise ValueError("regression: ridge values must be finite and >= 0")
+    system = moments.gram + ridge[:, None, None] * np.diag(penalise.astype(np.float64))
+    beta_aug = _solve(system, moments.cross)  # (Q, k, D+1): [beta~ | m]
+    b_t = np.swapaxes(beta_aug, 1, 2)
+    cross_term = b_t @ moments.cross
+    s_aug = moments.second - cross_term - np.swapaxes(cross_term, 1, 2)
+    s_aug += b_t @ moments.gram @ beta_aug
+    mean = design.mean
+    tilt = s_aug[:, :d, d]  # E_p[r~ s]: zero when the inputs absorb the mean
+    covariance = (
+        s_aug[:, :d, :d]
+        + tilt[:, :, None] * mean[None, None, :]
+        + mean[None, :, None] * tilt[:, None, :]
+        + s_aug[:, d, d][:, None, None] * np.outer(mean, mean)
+    )
+    covariance = 0.5 * (covariance + np.swapaxes(covariance, 1, 2))
+    recomputed = _fails_psd_check(covariance, psd_tolerance)
+    for j in np.flatnonzero(recomputed):  # rare: only rows that failed the PSD check
+        exact = _exact_covariance(design, weights[j], beta_aug[j])
+        covariance[j] = 0.5 * (exact + exact.T)
+    beta = beta_aug[:, :, :d] + beta_aug[:, :, d:] * mean
+    return LinearGaussianFit(beta, covariance, recomputed)
+
+
+def weighted_linear_gaussian(
+    inputs: Array, targets: Array, weights: Array, ridge: Array, penalise: np.ndarray
+) -> tuple[Array, Array]:
+    """Batched weighted linear-Gaussian fit (shared API).
+
+    Parameters
+    ----------
+    inputs : (n, k) regression inputs x_i (e.g. [1, c^_i - c-bar]).
+    targets : (n, D) thetas.
+    weights : (Q, n) non-negative weights per query; each row is normalised to sum to 1.
+    ridge : (Q,) absolute ridge values rho_j (a scalar is broadcast).
+    penalise : (k,) bool mask of the input columns the ridge applies to (J = diag(penalise)).
+
+    Returns
+    -------
+    beta : (Q, k, D), the mean map theta ~ beta_j^T x.
+    covariance : (Q, D, D), the ML residual covariance around the new fit.
+    """
+    design = prepare_design(inputs, targets)
+    weights = np.asarray(weights, dtype=np.float64)
+    fit = solve_moments(design, weighted_moments(design, weights), weights, ridge, penalise)
+    return fit.beta, fit.covariance

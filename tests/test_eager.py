@@ -1,0 +1,169 @@
+"""EagerLearner (Alg. 1): contract, the GP policy against scikit-learn, robustness, fallbacks,
+resume, and a small learning test."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sklearn.gaussian_process import GaussianProcessRegressor
+from sklearn.gaussian_process.kernels import RBF, ConstantKernel
+
+import npss
+import npss.learners.eager as eager_module
+from npss.global_weights import GlobalWeighting
+from npss.gp import unpack
+from npss.learners.eager import EagerConfig, EagerLearner
+from npss.preprocessing import standardise_contexts
+from npss.samples import Samples
+
+SMALL = {"gp_subsample": 60, "gp_variance_landmarks": 40, "cv_every": 0}
+
+
+def make(rng, n=120, **overrides):
+    task = npss.make_task("quadratic", param_dim=4, context_dim=2)
+    learner = npss.make_learner("eager", task, **{**SMALL, **overrides})
+    contexts = task.sample_contexts(n, rng)
+    proposals = learner.ask(contexts, rng)
+    samples = Samples(contexts, proposals.thetas, proposals.covariances,
+                      task.evaluate(proposals.thetas, contexts))
+    return task, learner, samples
+
+
+def check_proposals(proposals, q, d):
+    assert proposals.thetas.shape == (q, d) and proposals.covariances.shape == (q, d, d)
+    assert np.all(np.isfinite(proposals.thetas)) and np.all(np.isfinite(proposals.means))
+    assert np.all(np.linalg.eigvalsh(proposals.covariances) > 0)
+
+
+def test_tell_and_ask_contract(rng):
+    task, learner, samples = make(rng)
+    told = learner.tell(samples)
+    proposals = learner.ask(task.sample_contexts(30, rng), rng)
+    check_proposals(proposals, 30, 4)
+    keys = set(learner.all_diagnostic_keys)
+    assert set(told) <= keys and set(proposals.diagnostics) <= keys
+    assert {"gp_lengthscale_0", "gp_lengthscale_1"} <= set(told)
+    assert all(isinstance(v, float) and np.isfinite(v) for v in told.values())
+    assert told["t_weighting"] > 0 and told["t_fitting"] > 0
+    assert told["gp_fallback"] == 0.0 and told["gp_points"] == 120.0
+    off = proposals.covariances * (1 - np.eye(4))
+    assert np.all(off == 0)  # diag(s^2) sigma_*^2
+
+
+def test_policy_is_the_weighted_gp(rng):
+    """The mean and covariance of ask equal scikit-learn's GP with alpha = sigma_n^2 / (n p)."""
+    task, learner, samples = make(rng, gp_variance_landmarks=0)
+    learner.tell(samples)
+    p, _ = GlobalWeighting(learner.config, task.context_low, task.context_high)(
+        samples.contexts, samples.returns)  # a fresh weighting repeats the learner's first call
+    d = 120 * p
+    mean = p @ samples.thetas
+    scale = np.sqrt(p @ (samples.thetas - mean) ** 2)
+    x, c_mean, c_std = standardise_contexts(samples.contexts)
+    ell, s_f, s_n = unpack(learner.xi)
+    queries = task.sample_contexts(10, rng)
+    proposals = learner.ask(queries, rng)
+    kernel = ConstantKernel(s_f**2, "fixed") * RBF(ell, "fixed")
+    for j in range(4):
+        model = GaussianProcessRegressor(kernel, alpha=s_n**2 / d, optimizer=None)
+        model.fit(x, (samples.thetas[:, j] - mean[j]) / scale[j])
+        ref_mean, ref_std = model.predict((queries - c_mean) / c_std, return_std=True)
+        np.testing.assert_allclose(proposals.means[:, j], mean[j] + scale[j] * ref_mean,
+                                   atol=1e-8)
+        np.testing.assert_allclose(proposals.covariances[:, j, j],
+                                   scale[j] ** 2 * (ref_std**2 + s_n**2), rtol=1e-7)
+
+
+@pytest.mark.parametrize("case", ["equal", "duplicated", "scaled", "outlier"])
+def test_robust_to_degenerate_memories(rng, case):
+    task, learner, samples = make(rng)
+    contexts, thetas, returns = samples.contexts, samples.thetas, samples.returns
+    if case == "equal":
+        returns = np.full_like(returns, -3.0)
+    elif case == "duplicated":
+        contexts, thetas = np.repeat(contexts[:12], 10, axis=0), np.repeat(thetas[:12], 10, 0)
+    elif case == "scaled":
+        returns = 1e9 * returns
+    else:
+        returns = returns.copy()
+        returns[7] = 1e12
+    told = learner.tell(Samples(contexts, thetas, samples.covariances, returns))
+    check_proposals(learner.ask(task.sample_contexts(25, rng), rng), 25, 4)
+    assert told["degenerate_returns"] == float(case == "equal")
+    assert told["gp_fallback"] == 0.0 and np.isfinite(told["gp_nlml"])
+
+
+def test_fallbacks_when_the_gp_cannot_be_factorised(rng, monkeypatch):
+    task, learner, samples = make(rng)
+    real = eager_module.fit_gp
+    monkeypatch.setattr(eager_module, "fit_gp", lambda *a, **k: None)
+    told = learner.tell(samples)
+    assert told["gp_fallback"] == 3.0 and learner.policy is None
+    prior = learner.ask(task.sample_contexts(5, rng), rng)
+    np.testing.assert_array_equal(prior.means, np.broadcast_to(task.init_mean, (5, 4)))
+    monkeypatch.setattr(eager_module, "fit_gp", real)
+    learner.tell(samples)
+    policy = learner.policy
+    calls = []
+
+    def fail_first(*args, **kwargs):  # the new xi fails, the previous one works
+        calls.append(args[0])
+        return None if len(calls) == 1 else real(*args, **kwargs)
+
+    monkeypatch.setattr(eager_module, "fit_gp", fail_first)
+    assert learner.tell(samples)["gp_fallback"] == 1.0
+    np.testing.assert_array_equal(calls[1], policy.gp.xi)
+    monkeypatch.setattr(eager_module, "fit_gp", lambda *a, **k: None)
+    assert learner.tell(samples)["gp_fallback"] == 2.0 and learner.policy is not None
+
+
+def test_resume_from_state_dict_is_bit_identical(rng):
+    task, first, samples = make(rng, cv_every=2)
+    first.tell(samples)
+    second = npss.make_learner("eager", task, **{**SMALL, "cv_every": 2})
+    second.load_state_dict(first.state_dict())
+    shifted = Samples(samples.contexts, samples.thetas, samples.covariances,
+                      samples.returns[::-1].copy())
+    told = [learner.tell(shifted) for learner in (first, second)]
+    timing = {"t_weighting", "t_fitting"}
+    assert {k: v for k, v in told[0].items() if k not in timing} == {
+        k: v for k, v in told[1].items() if k not in timing}
+    contexts = task.sample_contexts(20, rng)
+    a = first.ask(contexts, np.random.default_rng(5))
+    b = second.ask(contexts, np.random.default_rng(5))
+    np.testing.assert_array_equal(a.thetas, b.thetas)
+    np.testing.assert_array_equal(a.covariances, b.covariances)
+
+
+def test_config_validation_names_the_key():
+    with pytest.raises(ValueError, match="learner.gp_noise_std_start"):
+        EagerConfig(gp_noise_std_start=5.0)
+    with pytest.raises(ValueError, match="learner.gp_lengthscale_bounds"):
+        EagerConfig(gp_lengthscale_bounds=(0.0, 1.0))
+    with pytest.raises(ValueError, match="learner.epsilon"):
+        EagerConfig(epsilon=-1.0)
+    assert EagerLearner.Config is EagerConfig
+
+
+@pytest.mark.slow
+def test_eager_learns_the_quadratic_task():
+    task = npss.make_task("quadratic", param_dim=4, context_dim=2)
+    gains = []
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        learner = npss.make_learner("eager", task, gp_subsample=200, gp_variance_landmarks=100,
+                                    cv_every=5, v_penalty_grid=(1e-2, 1e-3), cv_folds=3)
+        contexts = task.sample_contexts(200, rng)
+        proposals = learner.ask(contexts, rng)
+        memory = Samples(contexts, proposals.thetas, proposals.covariances,
+                         task.evaluate(proposals.thetas, contexts))
+        first = memory.returns.mean()
+        for _ in range(12):
+            learner.tell(memory)
+            contexts = task.sample_contexts(40, rng)
+            proposals = learner.ask(contexts, rng)
+            new = Samples(contexts, proposals.thetas, proposals.covariances,
+                          task.evaluate(proposals.thetas, contexts))
+            memory = memory.append(new).last(200)
+        gains.append(new.returns.mean() - first)
+    assert min(gains) > 1.0, gains

@@ -1,0 +1,133 @@
+"""npss.local_dual: the batched Newton against per-query scipy.optimize.minimize of the dual
+written with scipy.special.logsumexp(..., b=q), and the optimality conditions (spec Sec. 3)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.optimize import minimize
+from scipy.special import logsumexp
+
+import npss
+from npss.local_dual import LocalDualConfig, capped_epsilon, solve_local_duals
+from npss.locality import LocalityConfig, adaptive_locality
+from npss.preprocessing import linear_features, standardise_returns
+
+
+def scipy_dual(x: np.ndarray, q: np.ndarray, returns: np.ndarray, phi: np.ndarray, eps: float):
+    """g(eta, nu) = eta eps + nu.phi_hat + eta log sum_i q_i exp((R_i - nu.phi_i) / eta)."""
+    eta, nu = x[0], x[1:]
+    return eta * eps + nu @ (q @ phi) + eta * logsumexp((returns - phi @ nu) / eta, b=q)
+
+
+def local_problem(seed: int, n: int = 400, queries: int = 6, dc: int = 2):
+    rng = np.random.default_rng(seed)
+    contexts = rng.uniform(size=(n, dc))
+    raw = np.sin(3 * contexts[:, 0]) + contexts[:, -1] ** 2 + 0.5 * rng.normal(size=n)
+    returns, _ = standardise_returns(raw)
+    locality = adaptive_locality(rng.uniform(size=(queries, dc)), contexts, LocalityConfig(), 40)
+    return locality, returns, linear_features(contexts)
+
+
+def test_batched_newton_equals_per_query_scipy() -> None:
+    locality, returns, phi = local_problem(0)
+    eps = capped_epsilon(1.0, locality.ess)
+    sol = solve_local_duals(locality.log_q, returns, phi, eps, LocalDualConfig())
+    assert sol.converged.all() and sol.iterations.max() <= 12
+    for j in range(locality.q.shape[0]):
+        ref = minimize(scipy_dual, np.r_[1.0, np.zeros(phi.shape[1])],
+                       args=(locality.q[j], returns, phi, eps[j]), method="L-BFGS-B",
+                       bounds=[(1e-6, 1e6)] + [(None, None)] * phi.shape[1],
+                       options=dict(ftol=1e-15, gtol=1e-10, maxiter=5000))
+        ours = scipy_dual(np.r_[sol.eta[j], sol.nu[j]], locality.q[j], returns, phi, eps[j])
+        assert ours <= ref.fun + 1e-10
+        np.testing.assert_allclose(np.r_[sol.eta[j], sol.nu[j]], ref.x, rtol=2e-4, atol=2e-4)
+        delta = (returns - phi @ sol.nu[j]) / sol.eta[j]
+        p = locality.q[j] * np.exp(delta - logsumexp(delta, b=locality.q[j]))
+        np.testing.assert_allclose(sol.weights[j], p, rtol=1e-9, atol=1e-300)
+
+
+def test_optimum_meets_the_kl_bound_and_matches_features() -> None:
+    locality, returns, phi = local_problem(1, queries=20, dc=3)
+    eps = capped_epsilon(1.0, locality.ess)
+    sol = solve_local_duals(locality.log_q, returns, phi, eps, LocalDualConfig(), q=locality.q)
+    p = sol.weights
+    kl = np.sum(np.where(p > 0, p * (np.log(np.where(p > 0, p, 1)) - locality.log_q), 0), axis=1)
+    np.testing.assert_allclose(kl, eps, atol=1e-7)
+    np.testing.assert_allclose(sol.kl, kl, atol=1e-9)
+    np.testing.assert_allclose(p @ phi, locality.q @ phi, atol=1e-7)
+    np.testing.assert_allclose(p.sum(axis=1), 1.0, rtol=1e-12)
+    np.testing.assert_allclose(sol.ess, 1.0 / np.sum(p**2, axis=1), rtol=1e-12)
+    assert not sol.eta_at_bound.any()
+
+
+def test_fifo_mixture_of_generations_converges() -> None:
+    """Five generations of shrinking policies in one memory give skewed standardised returns;
+    without the eta shrink cap some Newton runs overshoot to tiny eta and stall."""
+    task = npss.make_task("quadratic", param_dim=30, context_dim=3)
+    rng = np.random.default_rng(3)
+    contexts = task.sample_contexts(600, rng)
+    generation = (np.arange(600) * 5 // 600)[:, None]
+    thetas = (task.optimum(contexts) + 0.6 * 0.8**generation * rng.normal(size=(600, 30))
+              + 0.5 * 0.7**generation * np.cos(contexts @ rng.normal(size=(3, 30))))
+    returns, _ = standardise_returns(task.evaluate(thetas, contexts))
+    normalised = (contexts + 1.0) / 2.0
+    locality = adaptive_locality(rng.uniform(size=(200, 3)), normalised, LocalityConfig(), 120)
+    eps = capped_epsilon(1.0, locality.ess)
+    sol = solve_local_duals(locality.log_q, returns, linear_features(normalised), eps,
+                            LocalDualConfig())
+    assert sol.converged.all() and sol.iterations.max() <= 10
+    np.testing.assert_allclose(sol.kl, eps, atol=1e-7)
+
+
+def test_epsilon_cap() -> None:
+    np.testing.assert_allclose(capped_epsilon(1.0, np.array([1.0, 4.0, 1e6])),
+                               [0.0, 0.5 * np.log(4.0), 1.0])
+
+
+def test_one_point_neighbourhoods_do_not_crash_and_are_flagged() -> None:
+    rng = np.random.default_rng(2)
+    n = 100
+    returns, _ = standardise_returns(rng.normal(size=n))
+    phi = linear_features(rng.uniform(size=(n, 2)))
+    log_w = np.full((3, n), -60.0)
+    log_w[0, 5] = 0.0  # q nearly one-hot on sample 5
+    log_w[1, :2] = 0.0  # two neighbours
+    log_w[2, 7] = 0.0
+    log_w[2, 8] = -3.0  # one dominant neighbour and a weak second one
+    log_q = log_w - logsumexp(log_w, axis=1, keepdims=True)
+    ess_q = 1.0 / np.sum(np.exp(log_q) ** 2, axis=1)
+    eps = capped_epsilon(1.0, ess_q)
+    assert eps[0] < 1e-20 and eps[1] == pytest.approx(0.5 * np.log(2))
+    sol = solve_local_duals(log_q, returns, phi, eps, LocalDualConfig())
+    assert np.all(np.isfinite(sol.weights)) and np.all(np.isfinite(sol.eta))
+    np.testing.assert_allclose(sol.weights.sum(axis=1), 1.0)
+    assert np.all(sol.kl <= eps + 1e-6)
+    assert sol.weights[0, 5] == pytest.approx(1.0)
+    # every row either converged or says why it did not
+    assert np.all(sol.converged | sol.eta_at_bound | (sol.iterations == 50))
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 10_000), shift=st.floats(-5.0, 5.0))
+def test_weights_are_invariant_to_a_return_shift(seed: int, shift: float) -> None:
+    locality, returns, phi = local_problem(seed, n=150, queries=3)
+    eps = capped_epsilon(0.7, locality.ess)
+    base = solve_local_duals(locality.log_q, returns, phi, eps, LocalDualConfig())
+    shifted = solve_local_duals(locality.log_q, returns + shift, phi, eps, LocalDualConfig())
+    np.testing.assert_allclose(shifted.weights, base.weights, rtol=1e-5, atol=1e-9)
+    np.testing.assert_allclose(shifted.eta, base.eta, rtol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [("epsilon", 0.0), ("eta_min", -1.0), ("eta0", 1e7), ("newton_tol", 0.0),
+     ("eta_max_shrink", 1.0),
+     ("newton_max_iter", 0), ("fraction_to_boundary", 1.0), ("armijo", 0.6),
+     ("max_backtracks", 0)],
+)
+def test_config_validation_names_the_key(key: str, value: float) -> None:
+    with pytest.raises(ValueError, match=f"learner.{key}"):
+        LocalDualConfig(**{key: value})

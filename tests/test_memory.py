@@ -1,0 +1,227 @@
+"""The memory-based learner (Alg. 2) against a straightforward per-query implementation (scipy
+minimize of the local dual, numpy fit in the query-centred form, brentq CECER), plus the
+robustness cases of the spec (Sec. 9). The fitting path is shared with the hybrid learner, so the
+reference and robustness tests run for both learners."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import brentq, minimize
+from scipy.spatial.distance import cdist
+from scipy.special import logsumexp
+
+import npss
+from npss.samples import Samples
+
+LOCAL_LEARNERS = ("memory", "hybrid")
+
+
+def make(name: str, task, **overrides):
+    """The learner; the hybrid without the held-out (l_V, lambda_V) selection, to stay fast."""
+    return npss.make_learner(name, task, **({"cv_every": 0} if name == "hybrid" else {}),
+                             **overrides)
+
+
+def memory_samples(task, n: int, seed: int, spread: float = 0.5) -> Samples:
+    rng = np.random.default_rng(seed)
+    contexts = task.sample_contexts(n, rng)
+    d = task.param_dim
+    thetas = task.optimum(contexts) + spread * rng.normal(size=(n, d))
+    factors = rng.normal(size=(n, d, d)) * 0.2
+    covariances = factors @ np.swapaxes(factors, 1, 2) + 0.1 * np.eye(d)
+    return Samples(contexts, thetas, covariances, task.evaluate(thetas, contexts))
+
+
+def log_det(matrix: np.ndarray) -> float:
+    sign, value = np.linalg.slogdet(matrix)
+    return value if sign > 0 else -np.inf
+
+
+def reference_policy(samples: Samples, task, query: np.ndarray, weights_of, gamma: float):
+    """One query, written out directly (spec Sec. 6.3 steps 1-6, query-centred regression)."""
+    low, high = task.context_low, task.context_high
+    contexts = (samples.contexts - low) / (high - low)
+    c_star = (query - low) / (high - low)
+    n, d = samples.thetas.shape
+    h, distances = 0.15, cdist(c_star[None], contexts, "sqeuclidean")[0]
+    for _ in range(6):
+        log_q = -0.5 * distances / h**2
+        q = np.exp(log_q - logsumexp(log_q))
+        if 1.0 / np.sum(q**2) >= 4 * d or h >= 0.5:
+            break
+        h = min(1.2 * h, 0.5)
+    p = weights_of(q, contexts)
+    x = np.concatenate([np.ones((n, 1)), contexts - c_star], axis=1)
+    rho = 1e-4 * np.sum(p * np.sum((contexts - c_star) ** 2, axis=1)) / contexts.shape[1]
+    gram = x.T @ (p[:, None] * x) + rho * np.diag(np.r_[0.0, np.ones(contexts.shape[1])])
+    beta = np.linalg.solve(gram, x.T @ (p[:, None] * samples.thetas))
+    residuals = samples.thetas - x @ beta
+    sample_cov = (p[:, None] * residuals).T @ residuals
+    old = np.einsum("i,ijk->jk", q, samples.covariances)
+    target = log_det(old) - 2 * gamma
+    lam = 1.0 if log_det(sample_cov) >= target else brentq(
+        lambda a: log_det(a * sample_cov + (1 - a) * old) - target, 0.0, 1 - 1e-12, xtol=1e-14
+    )
+    return beta[0], lam * sample_cov + (1 - lam) * old
+
+
+def local_dual_weights(samples: Samples, epsilon: float):
+    """p of the local dual by scipy minimize (spec Sec. 6.3 step 2)."""
+    returns = (samples.returns - samples.returns.mean()) / samples.returns.std()
+
+    def weights_of(q: np.ndarray, contexts: np.ndarray) -> np.ndarray:
+        phi = contexts - contexts.mean(axis=0)
+        eps = min(epsilon, 0.5 * np.log(1.0 / np.sum(q**2)))
+
+        def dual(x):
+            eta, nu = x[0], x[1:]
+            return eta * eps + nu @ (q @ phi) + eta * logsumexp((returns - phi @ nu) / eta, b=q)
+
+        x = minimize(dual, np.r_[1.0, np.zeros(phi.shape[1])], method="L-BFGS-B",
+                     bounds=[(1e-6, 1e6)] + [(None, None)] * phi.shape[1],
+                     options=dict(ftol=1e-15, gtol=1e-11, maxiter=5000)).x
+        z = (returns - phi @ x[1:]) / x[0]
+        return q * np.exp(z - logsumexp(z, b=q))
+
+    return weights_of
+
+
+def hybrid_weights(learner):
+    d = np.exp(learner.log_d)
+    return lambda q, contexts: q * d / np.sum(q * d)
+
+
+@pytest.mark.parametrize("name", LOCAL_LEARNERS)
+def test_matches_the_per_query_reference(name: str) -> None:
+    task = npss.make_task("quadratic", param_dim=5, context_dim=2)
+    samples = memory_samples(task, 400, seed=0)
+    learner = make(name, task)
+    learner.tell(samples)
+    queries = np.array([[0.0, 0.0], [0.9, -0.95], [-1.0, 1.0], [0.3, 0.7]])
+    proposals = learner.ask(queries, np.random.default_rng(1))
+    weights_of = local_dual_weights(samples, 1.0) if name == "memory" else hybrid_weights(learner)
+    for j, query in enumerate(queries):
+        mean, cov = reference_policy(samples, task, query, weights_of, 0.005 * 5)
+        np.testing.assert_allclose(proposals.means[j], mean, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(proposals.covariances[j], cov, rtol=1e-4, atol=1e-7)
+
+
+@pytest.mark.parametrize("name", LOCAL_LEARNERS)
+def test_contract_shapes_keys_determinism_and_chunking(name: str) -> None:
+    task = npss.make_task("quadratic", param_dim=4, context_dim=2)
+    samples = memory_samples(task, 300, seed=1)
+    learner = make(name, task)
+    prior_contexts = task.sample_contexts(3, np.random.default_rng(0))
+    before = learner.ask(prior_contexts, np.random.default_rng(0))
+    assert before.thetas.shape == (3, 4)
+    told = learner.tell(samples)
+    contexts = task.sample_contexts(25, np.random.default_rng(2))
+    first = learner.ask(contexts, np.random.default_rng(3))
+    second = learner.ask(contexts, np.random.default_rng(3))
+    np.testing.assert_array_equal(first.thetas, second.thetas)
+    assert first.thetas.shape == (25, 4) and first.covariances.shape == (25, 4, 4)
+    keys = set(learner.all_diagnostic_keys)
+    assert set(told) <= keys and set(first.diagnostics) <= keys
+    assert not (set(told) & set(first.diagnostics)) - {"t_weighting", "t_fitting"}
+    assert all(isinstance(v, float) for v in first.diagnostics.values())
+    assert first.diagnostics["t_fitting"] > 0
+    assert (first.diagnostics["t_weighting"] > 0) == (name == "memory")
+    assert (told["t_weighting"] > 0) == (name == "hybrid")
+    chunked = make(name, task, query_chunk=4)
+    chunked.tell(samples)
+    small = chunked.ask(contexts, np.random.default_rng(3))
+    np.testing.assert_allclose(small.thetas, first.thetas, rtol=1e-9, atol=1e-9)
+    assert set(small.diagnostics) == set(first.diagnostics)
+
+
+def assert_proper(proposals) -> None:
+    assert np.all(np.isfinite(proposals.thetas)) and np.all(np.isfinite(proposals.covariances))
+    np.linalg.cholesky(proposals.covariances)
+    np.testing.assert_allclose(proposals.covariances, np.swapaxes(proposals.covariances, 1, 2))
+
+
+def robustness_cases(task):
+    base = memory_samples(task, 200, seed=4)
+    n = len(base)
+    equal = Samples(base.contexts, base.thetas, base.covariances, np.full(n, -3.0))
+    repeated = Samples(np.repeat(base.contexts[:50], 4, axis=0), base.thetas,
+                       base.covariances, base.returns)
+    identical = Samples(np.full((n, 2), 0.25), base.thetas, base.covariances, base.returns)
+    scaled = Samples(base.contexts, base.thetas, base.covariances, 1e9 * base.returns)
+    outlier_returns = base.returns.copy()
+    outlier_returns[7] = 1e12
+    outlier = Samples(base.contexts, base.thetas, base.covariances, outlier_returns)
+    corner = Samples(0.5 * base.contexts - 0.5, base.thetas, base.covariances, base.returns)
+    return dict(equal=equal, repeated=repeated, identical=identical, scaled=scaled,
+                outlier=outlier, corner=corner), base
+
+
+@pytest.mark.parametrize("name", LOCAL_LEARNERS)
+def test_robustness(name: str) -> None:
+    task = npss.make_task("quadratic", param_dim=4, context_dim=2)
+    cases, base = robustness_cases(task)
+    queries = np.array([[0.25, 0.25], [1.0, 1.0], [-1.0, 0.3], [0.0, 0.0]])
+    results = {}
+    for label, samples in {**cases, "base": base}.items():
+        learner = make(name, task)
+        told = learner.tell(samples)
+        results[label] = (told, learner.ask(queries, np.random.default_rng(5)))
+        assert_proper(results[label][1])
+        assert results[label][1].diagnostics.get("dual_unconverged", 0.0) == 0.0
+    told, equal = results["equal"]
+    flag = equal.diagnostics if name == "memory" else told
+    assert flag["degenerate_returns"] == 1.0
+    assert results["base"][0].get("degenerate_returns", 0.0) == 0.0
+    # returns x 1e9 change nothing: the weights are invariant to the return scale
+    np.testing.assert_allclose(results["scaled"][1].means, results["base"][1].means, rtol=1e-6)
+    # a query in the empty corner (1, 1) of the shrunken memory: the bandwidth widens
+    # one huge outlier: the global weights concentrate on it (the hybrid reports it in tell)
+    if name == "hybrid":
+        assert results["outlier"][0]["ess"] < results["base"][0]["ess"]
+    corner = results["corner"][1].diagnostics
+    assert corner["bandwidth_widened"] >= 1 and corner["bandwidth_max"] > 0.15
+
+
+def test_memory_one_point_neighbourhood_is_flagged() -> None:
+    task = npss.make_task("quadratic", param_dim=4, context_dim=2)
+    samples = memory_samples(task, 200, seed=6)
+    learner = npss.make_learner("memory", task, bandwidth=0.01, adapt_bandwidth=False)
+    learner.tell(samples)
+    proposals = learner.ask(np.array([[1.0, 1.0]]), np.random.default_rng(0))
+    assert_proper(proposals)
+    diagnostics = proposals.diagnostics
+    assert diagnostics["ess_q_min"] < 1.5 and diagnostics["epsilon_min"] < 0.2
+    assert diagnostics["ess_p_min"] < 1.5 and diagnostics["cecer_lambda_min"] < 1.0
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [("epsilon", -1.0), ("gamma_per_dim", -0.1), ("query_chunk", 0), ("bandwidth", 0.0),
+     ("ridge_scale", -1.0)],
+)
+def test_config_validation_names_the_key(key: str, value: float) -> None:
+    task = npss.make_task("quadratic")
+    with pytest.raises(ValueError, match=f"learner.{key}"):
+        npss.make_learner("memory", task, **{key: value})
+
+
+@pytest.mark.parametrize("name", LOCAL_LEARNERS)
+def test_learns_the_contextual_quadratic(name: str) -> None:
+    """The cost of the proposal means, ||mu(c) - f(c)||^2, falls well below the prior's."""
+    task = npss.make_task("quadratic", param_dim=4, context_dim=2, frequency=0.5)
+    learner = make(name, task)
+    rng = np.random.default_rng(7)
+    contexts = task.sample_contexts(300, rng)
+    proposals = learner.ask(contexts, rng)
+    samples = Samples(contexts, proposals.thetas, proposals.covariances,
+                      task.evaluate(proposals.thetas, contexts))
+    prior_cost = -task.evaluate(proposals.means, contexts).mean()
+    for _ in range(15):
+        learner.tell(samples)
+        contexts = task.sample_contexts(60, rng)
+        proposals = learner.ask(contexts, rng)
+        batch = Samples(contexts, proposals.thetas, proposals.covariances,
+                        task.evaluate(proposals.thetas, contexts))
+        samples = samples.append(batch).last(300)
+    assert -task.evaluate(proposals.means, contexts).mean() < 0.3 * prior_cost
