@@ -1,0 +1,230 @@
+"""One trial of contextual policy search: the only loop over iterations (spec algorithms.md Sec. 2).
+
+    memory <- n0 episodes from the initial search distribution            (iteration 0)
+    for iteration = 1 .. iterations:
+        learner.tell(memory)                   # once per iteration
+        C* <- task.sample_contexts(Q)
+        Theta*, Sigma* <- learner.ask(C*)      # batched over all Q query contexts
+        R* <- task.evaluate(Theta*, C*)
+        memory <- last n of (memory ++ (C*, Theta*, Sigma*, R*))
+        (every eval_every iterations) evaluate the policy mean on the held-out contexts
+
+Random streams of trial t: ``SeedSequence(seed, spawn_key=(0, t))`` spawns the context, the
+exploration and the environment generators; the held-out contexts come from
+``SeedSequence(seed, spawn_key=(1,))`` and are the same for every trial.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from npss.config import RunConfig
+from npss.learners import make_learner
+from npss.learners.base import TIME_KEYS
+from npss.samples import Samples
+from npss.tasks import Episodes, Task, make_task
+
+STREAMS = ("contexts", "exploration", "environment")
+BASE_COLUMNS = [
+    "trial", "seed", "iteration", "rollouts", "memory_size", "mean_return", "std_return",
+    "min_return", "max_return", "eval_return", "dropped_episodes", "t_weighting", "t_fitting",
+    "t_sampling", "t_rollout", "t_tell", "t_ask", "t_eval", "t_iteration",
+]
+
+
+class TaskFailure(RuntimeError):
+    """A task returned a non-finite value or raised; the message names the episode."""
+
+
+@dataclass
+class Step:
+    """What one finished iteration hands to the runner (picklable, for worker processes)."""
+
+    trial: int
+    row: dict[str, float]
+    episodes: dict[str, Any] | None
+    state: dict[str, Any]
+    summary: dict[str, float] | None = None
+
+
+def columns(config: RunConfig) -> list[str]:
+    """The CSV columns of a run: base columns, task details, learner diagnostics."""
+    task = make_task(config.task, **config.task_options)
+    learner = make_learner(config.learner, task, **config.learner_options)
+    details = [f"{d}_mean" for d in task.detail_names]
+    details += [f"eval_{d}_mean" for d in task.detail_names]
+    diagnostics = [k for k in learner.all_diagnostic_keys if k not in TIME_KEYS]
+    clash = set(diagnostics) & set(BASE_COLUMNS + details)
+    if clash:
+        raise ValueError(f"learner diagnostics {sorted(clash)} clash with log columns")
+    return BASE_COLUMNS + details + diagnostics
+
+
+def held_out_contexts(config: RunConfig, task: Task) -> np.ndarray:
+    rng = np.random.default_rng(np.random.SeedSequence(config.seed, spawn_key=(1,)))
+    return task.sample_contexts(config.schedule.eval_contexts, rng)
+
+
+def _streams(config: RunConfig, trial: int) -> dict[str, np.random.Generator]:
+    seeds = np.random.SeedSequence(config.seed, spawn_key=(0, trial)).spawn(len(STREAMS))
+    return {name: np.random.default_rng(s) for name, s in zip(STREAMS, seeds, strict=True)}
+
+
+def _rollout(
+    task: Task, thetas: np.ndarray, contexts: np.ndarray, rng: Any, where: str, drop: bool
+) -> tuple[Episodes, np.ndarray]:
+    """Run the episodes; returns them and a mask of the valid ones (all valid unless drop)."""
+    try:
+        episodes = task.rollout(thetas, contexts, rng)
+    except Exception as error:  # noqa: BLE001 - any task failure is reported with its episode
+        if not drop:
+            raise TaskFailure(f"{where}: the task raised {type(error).__name__}: {error}") from error
+        return _rollout_one_by_one(task, thetas, contexts, rng)
+    valid = np.isfinite(episodes.returns)
+    if not drop and not valid.all():
+        i = int(np.flatnonzero(~valid)[0])
+        raise TaskFailure(
+            f"{where}, episode {i}: the task returned {episodes.returns[i]} for context "
+            f"{contexts[i].tolist()} and theta {thetas[i].tolist()}"
+        )
+    return episodes, valid
+
+
+def _rollout_one_by_one(
+    task: Task, thetas: np.ndarray, contexts: np.ndarray, rng: Any
+) -> tuple[Episodes, np.ndarray]:
+    returns = np.full(len(thetas), np.nan)
+    details = {d: np.zeros(len(thetas)) for d in task.detail_names}
+    for i in range(len(thetas)):
+        try:
+            one = task.rollout(thetas[i : i + 1], contexts[i : i + 1], rng)
+        except Exception:  # noqa: BLE001, S112 - counted as a dropped episode
+            continue
+        returns[i] = one.returns[0]
+        for d in task.detail_names:
+            details[d][i] = one.details[d][0]
+    return Episodes(returns, details), np.isfinite(returns)
+
+
+def _json_list(values: np.ndarray) -> list[Any]:
+    """A JSON-safe list: non-finite floats (dropped episodes) become None."""
+    values = np.asarray(values)
+    if values.dtype.kind != "f" or np.isfinite(values).all():
+        return values.tolist()
+    return np.where(np.isfinite(values), values, None).tolist()
+
+
+def _detail_means(episodes: Episodes, valid: np.ndarray, prefix: str) -> dict[str, float]:
+    if not valid.any():
+        return {}
+    return {f"{prefix}{d}_mean": float(np.mean(v[valid])) for d, v in episodes.details.items()}
+
+
+def run_trial(
+    config: RunConfig, trial: int, state: dict[str, Any] | None = None
+) -> Iterator[Step]:
+    """Yield one Step per finished iteration of ``trial``, starting after ``state`` if given."""
+    task = make_task(config.task, **config.task_options)
+    learner = make_learner(config.learner, task, **config.learner_options)
+    streams = _streams(config, trial)
+    eval_contexts = held_out_contexts(config, task)
+    schedule, drop = config.schedule, config.on_bad_return == "drop"
+    memory: Samples | None = None
+    stats = {"rollouts": 0, "best_mean_return": -math.inf, "wall_time": 0.0,
+             "final_mean_return": math.nan, "final_eval_return": math.nan}
+    first = 0
+    if state is not None:
+        memory = Samples(**state["memory"])
+        learner.load_state_dict(state["learner"])
+        for name, generator in streams.items():
+            generator.bit_generator.state = state["rngs"][name]
+        stats = dict(state["stats"])
+        first = state["iteration"] + 1
+    for iteration in range(first, schedule.iterations + 1):
+        start = time.perf_counter()
+        where = f"trial {trial}, iteration {iteration}"
+        row: dict[str, float] = dict.fromkeys(TIME_KEYS, 0.0)
+        if memory is not None:
+            told = learner.tell(memory)
+            row.update(told)
+        t_tell = time.perf_counter() - start
+        n_new = schedule.initial if iteration == 0 else schedule.per_iteration
+        contexts = task.sample_contexts(n_new, streams["contexts"])
+        t0 = time.perf_counter()
+        proposals = learner.ask(contexts, streams["exploration"])
+        t_ask = time.perf_counter() - t0
+        for key, value in proposals.diagnostics.items():
+            row[key] = row.get(key, 0.0) + value if key in TIME_KEYS else value
+        t_sampling = t_ask - sum(proposals.diagnostics.get(k, 0.0) for k in TIME_KEYS)
+        t0 = time.perf_counter()
+        episodes, valid = _rollout(
+            task, proposals.thetas, contexts, streams["environment"], where, drop
+        )
+        t_rollout = time.perf_counter() - t0
+        new = Samples(contexts[valid], proposals.thetas[valid], proposals.covariances[valid],
+                      episodes.returns[valid])
+        memory = new if memory is None else memory.append(new)
+        memory = memory.last(schedule.keep)
+        stats["rollouts"] += int(valid.sum())
+        t0 = time.perf_counter()
+        evaluated = {}
+        due = schedule.eval_contexts > 0 and iteration % schedule.eval_every == 0
+        if due:
+            evaluated = _evaluate_mean(task, learner, eval_contexts, config.seed, where, drop)
+        returns = episodes.returns[valid]
+        row.update(
+            trial=trial, seed=config.seed, iteration=iteration, rollouts=stats["rollouts"],
+            memory_size=len(memory), dropped_episodes=int((~valid).sum()),
+            mean_return=float(np.mean(returns)) if returns.size else math.nan,
+            std_return=float(np.std(returns)) if returns.size else math.nan,
+            min_return=float(np.min(returns)) if returns.size else math.nan,
+            max_return=float(np.max(returns)) if returns.size else math.nan,
+            eval_return=evaluated.pop("eval_return", math.nan), **evaluated,
+            **_detail_means(episodes, valid, ""),
+            t_sampling=t_sampling, t_rollout=t_rollout, t_tell=t_tell, t_ask=t_ask,
+            t_eval=time.perf_counter() - t0,
+        )
+        row["t_iteration"] = time.perf_counter() - start
+        stats["wall_time"] += row["t_iteration"]
+        stats["best_mean_return"] = max(stats["best_mean_return"], row["mean_return"])
+        stats["final_mean_return"] = row["mean_return"]
+        if due:
+            stats["final_eval_return"] = row["eval_return"]
+        record = None
+        if config.log_episodes:
+            record = {"trial": trial, "iteration": iteration,
+                      "returns": _json_list(episodes.returns), "contexts": contexts.tolist(),
+                      "details": {d: _json_list(v) for d, v in episodes.details.items()}}
+        new_state = {
+            "trial": trial, "iteration": iteration, "stats": dict(stats),
+            "memory": {k: getattr(memory, k) for k in
+                       ("contexts", "thetas", "covariances", "returns")},
+            "learner": learner.state_dict(),
+            "rngs": {name: g.bit_generator.state for name, g in streams.items()},
+        }
+        summary = None
+        if iteration == schedule.iterations:
+            summary = {"trial": trial, "seed": config.seed, "iterations": iteration,
+                       "rollouts": stats["rollouts"], **{k: stats[k] for k in (
+                           "final_mean_return", "best_mean_return", "final_eval_return",
+                           "wall_time")}}
+        yield Step(trial, row, record, new_state, summary)
+
+
+def _evaluate_mean(
+    task: Task, learner: Any, contexts: np.ndarray, seed: int, where: str, drop: bool
+) -> dict[str, float]:
+    """Return of the policy mean on the held-out contexts (same start states every time)."""
+    means = learner.ask(contexts, np.random.default_rng(0)).means
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(2,)))
+    episodes, valid = _rollout(task, means, contexts, rng, f"{where} (evaluation)", drop)
+    if not valid.any():
+        return {}
+    return {"eval_return": float(np.mean(episodes.returns[valid])),
+            **_detail_means(episodes, valid, "eval_")}

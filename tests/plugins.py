@@ -1,0 +1,86 @@
+"""Test-only tasks for fault injection, and a driver to run them in a subprocess.
+
+The tasks wrap the quadratic task: ``SlowQuadratic`` sleeps in every rollout (so that a run can be
+killed mid-way), ``FaultyQuadratic`` returns NaN or raises at a chosen iteration-sized call.
+
+    python tests/plugins.py run|resume OUT_DIR JSON_CONFIG
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from npss.tasks import TASKS
+from npss.tasks.quadratic import Quadratic, QuadraticConfig
+
+TASKS.setdefault("slow_quadratic", "plugins:SlowQuadratic")
+TASKS.setdefault("faulty_quadratic", "plugins:FaultyQuadratic")
+
+
+@dataclass(frozen=True)
+class SlowConfig(QuadraticConfig):
+    delay: float = 0.01
+    """Seconds of sleep per rollout call."""
+
+
+class SlowQuadratic(Quadratic):
+    name: ClassVar[str] = "slow_quadratic"
+    Config: ClassVar[type] = SlowConfig
+
+    def _rollout(self, thetas: Any, contexts: Any, rng: Any, **kwargs: Any) -> Any:
+        time.sleep(self.config.delay)
+        return super()._rollout(thetas, contexts, rng, **kwargs)
+
+
+@dataclass(frozen=True)
+class FaultyConfig(QuadraticConfig):
+    fault: str = "nan"
+    """"nan", "inf" or "raise"."""
+    fault_episode: int = 3
+    """Episode index (within the batch) that fails."""
+    fault_after: float = 0.5
+    """Only episodes whose first context coordinate exceeds this fail."""
+
+
+class FaultyQuadratic(Quadratic):
+    name: ClassVar[str] = "faulty_quadratic"
+    Config: ClassVar[type] = FaultyConfig
+
+    def _rollout(self, thetas: Any, contexts: Any, rng: Any, **kwargs: Any) -> Any:
+        episodes = super()._rollout(thetas, contexts, rng, **kwargs)
+        bad = contexts[:, 0] > self.config.fault_after
+        if not bad.any():
+            return episodes
+        if self.config.fault == "raise":
+            raise RuntimeError("simulated simulator crash")
+        value = np.nan if self.config.fault == "nan" else np.inf
+        returns = np.where(bad, value, episodes.returns)
+        return type(episodes)(returns, episodes.details)
+
+
+def main() -> None:
+    from npss.config import RunConfig
+    from npss.runner import RunError, resume, run
+
+    mode, out_dir, config = sys.argv[1], Path(sys.argv[2]), json.loads(sys.argv[3])
+    cfg = RunConfig.from_dict(config)
+    try:
+        if mode == "run":
+            run(cfg, out_dir)
+        else:
+            resume(out_dir, cfg)
+    except RunError as error:  # one line, as npss-run prints it
+        print(f"error: {error}", file=sys.stderr)
+        sys.exit(130 if "interrupted" in str(error) else 1)
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).parent))
+    main()

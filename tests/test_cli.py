@@ -1,0 +1,120 @@
+"""npss-run: composing the real conf/, validation of bad configs, end-to-end runs."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from hydra import compose, initialize_config_module
+
+from npss.cli.run import ConfigError, compose_run_config
+from npss.config import from_hydra, register_schemas
+
+register_schemas()
+
+
+def npss_run(*args: str, cwd: Path, env: dict | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "npss.cli.run", *args], cwd=cwd, capture_output=True, text=True,
+        env={**os.environ, "NPSS_RESULTS": str(cwd / "results"), **(env or {})}, timeout=300,
+    )
+
+
+@pytest.mark.parametrize("task", ["hole", "cartpole", "quadratic"])
+@pytest.mark.parametrize("learner", ["eager", "memory", "hybrid", "creps"])
+def test_compose_every_task_and_learner(task: str, learner: str) -> None:
+    with initialize_config_module(config_module="npss.conf", version_base="1.3"):
+        cfg = compose("config", overrides=[f"task={task}", f"learner={learner}"])
+    config = from_hydra(cfg)
+    assert (config.task, config.learner) == (task, learner)
+    assert config.trials == 5 and config.jobs == 1
+
+
+def test_choosing_a_task_selects_its_paper_schedule() -> None:
+    hole = compose_run_config(["task=hole"])
+    assert (hole.schedule.initial, hole.schedule.per_iteration, hole.schedule.keep,
+            hole.schedule.iterations) == (3000, 600, 3000, 500)
+    cartpole = compose_run_config(["task=cartpole"])
+    assert (cartpole.schedule.initial, cartpole.schedule.per_iteration,
+            cartpole.schedule.keep) == (300, 60, 300)
+    assert compose_run_config(["task=hole", "schedule=smoke"]).schedule.initial == 40
+
+
+@pytest.mark.parametrize(
+    ("overrides", "expected"),
+    [
+        (["learner=foo"], "learner/foo"),
+        (["task=nope"], "task/nope"),
+        (["schedule=nope"], "schedule/nope"),
+        (["trials=abc"], "trials"),
+        (["trials=0"], "trials"),
+        (["seed=-1"], "seed"),
+        (["jobs=0"], "jobs"),
+        (["schedule.per_iteration=-5"], "schedule.per_iteration"),
+        (["schedule.keep=10", "schedule.per_iteration=20"], "schedule.keep"),
+        (["schedule.iterations=1.5"], "schedule.iterations"),
+        (["learner.epsilon=0"], "epsilon"),
+        (["learner.epsilon=-1"], "epsilon"),
+        (["learner.epsilonn=1"], "epsilonn"),
+        (["+learner.typo=1"], "typo"),
+        (["task.max_steps=-1"], "max_steps"),
+        (["task.x_threshold=abc"], "x_threshold"),
+        (["on_bad_return=ignore"], "on_bad_return"),
+        (["nonsense=1"], "nonsense"),
+    ],
+)
+def test_bad_configs_are_rejected_naming_the_key(overrides: list[str], expected: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        compose_run_config(["learner=hybrid", "task=cartpole", *overrides])
+    message = str(info.value)
+    assert expected in message
+    assert "\n" not in message
+
+
+def test_cli_bad_config_exits_2_with_one_line_and_no_folder(tmp_path: Path) -> None:
+    result = npss_run("learner.epsilon=-1", "schedule=smoke", cwd=tmp_path)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "epsilon" in lines[0]
+    assert not (tmp_path / "results").exists()
+
+
+def test_cli_bad_sweep_value_exits_2_before_any_job(tmp_path: Path) -> None:
+    result = npss_run("-m", "learner=memory,bogus", "schedule=smoke", cwd=tmp_path)
+    assert result.returncode == 2
+    assert "bogus" in result.stderr
+    assert not (tmp_path / "results").exists()
+
+
+def test_cli_run_writes_a_run_folder(tmp_path: Path) -> None:
+    result = npss_run("task=quadratic", "learner=memory", "schedule=smoke", "trials=2",
+                      cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    runs = list((tmp_path / "results" / "runs").glob("*/*_quadratic_memory"))
+    assert len(runs) == 1
+    df = pd.read_csv(runs[0] / "iterations.csv")
+    assert len(df) == 2 * 4
+    assert (runs[0] / "log.mcap").exists() and (runs[0] / "config.yaml").exists()
+
+
+def test_cli_multirun_gives_one_folder_per_job(tmp_path: Path) -> None:
+    result = npss_run("-m", "learner=eager,memory,hybrid", "task=quadratic", "schedule=smoke",
+                      "trials=1", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    jobs = sorted(p.name for p in (tmp_path / "results" / "sweeps").glob("*/*/*")
+                  if p.is_dir() and (p / "iterations.csv").exists())
+    assert jobs == ["0_quadratic_eager", "1_quadratic_memory", "2_quadratic_hybrid"]
+
+
+def test_cli_multirun_with_the_joblib_launcher(tmp_path: Path) -> None:
+    pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
+    result = npss_run("-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2",
+                      "learner=memory,creps", "task=quadratic", "schedule=smoke", "trials=1",
+                      cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    jobs = list((tmp_path / "results" / "sweeps").glob("*/*/*/iterations.csv"))
+    assert len(jobs) == 2
