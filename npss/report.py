@@ -1,0 +1,239 @@
+"""``npss-report``: the paper's figures (Sec. V, Figs. 3 and 4) and a summary table, from run logs
+only (spec engineering.md B.5 and A.6; reading: :mod:`npss.report_load`).
+
+Written to the output folder, per task:
+
+- ``returns.png``/``.pdf``: left, the average return of each iteration's exploratory episodes
+  (``mean_return``) against the number of rollouts; right, the held-out return of the policy
+  mean (``eval_return``). Both are the mean over trials with a band of mean +- k std over trials.
+- ``selection_time.png``/``.pdf``: seconds per iteration in the weighting phase (``t_weighting``,
+  the paper's "parameter selection"), log axis; ``total_time.png``/``.pdf``: weighting plus
+  policy fitting (``t_weighting + t_fitting``), log axis; both against the iteration, mean with
+  the same band, iterations >= 1 (iteration 0 is the initial batch, without an update).
+
+With a single task the files have these plain names; with several tasks each name gets the task
+as a suffix (``returns_hole.png``, ``returns_cartpole.png``). For all tasks together:
+``summary.csv``, ``summary.md`` and ``index.html`` (a self-contained page, see
+:mod:`npss.report_page`).
+
+Conventions (defaults not from the paper are marked):
+
+- std over trials with numpy's ddof=0 (``DDOF``) [default: the logs' ``std_return`` also uses
+  ddof 0, and a single trial gives a zero band instead of NaN];
+- band k: 4 for ``hole`` and 2 for ``cartpole`` as in the paper, ``DEFAULT_BAND`` = 2 for other
+  tasks [default: the cart-pole value]; ``--band K`` sets k for every task;
+- a trial is a (run folder, trial) pair; curves average the trials present at each iteration.
+
+Summary columns, per task x learner (``learner``: the label of
+:func:`npss.report_load.variant_labels`): ``runs``, ``trials``, ``incomplete_trials`` (trials
+that stop before ``final_iteration``, the last iteration any trial reached), ``final_rollouts``;
+``final_return_mean``/``_std``: over the trials at ``final_iteration`` of their
+``mean_return``; ``best_return``: the maximum over iterations of the trial-mean curve of
+``mean_return``; ``rollouts_to_95pct``: see :func:`rollouts_to_fraction`;
+``<phase>_median_s``: median over all trials and iterations >= 1; ``wall_time_s``: the sum of
+``t_iteration`` over all rows; ``final_eval_return_mean``/``_std``: over the trials at the last
+iteration with a held-out evaluation; where logged, ``final_success_mean`` (``success_mean`` at
+``final_iteration``) and ``final_eval_success_mean`` (at the last evaluated iteration).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from npss.report_load import ReportError, load_runs
+
+#: ddof of the std over trials (numpy's convention) [default, see the module docstring].
+DDOF = 0
+#: The paper's band widths in std over trials: Fig. 3 (hole reaching) and Fig. 4 (cart-pole).
+PAPER_BANDS = {"hole": 4.0, "cartpole": 2.0}
+#: Band width for tasks the paper does not have [default: the cart-pole value].
+DEFAULT_BAND = 2.0
+#: Fraction of the gap between the first and the final value for ``rollouts_to_95pct``.
+FINAL_FRACTION = 0.95
+#: Learners with a fixed colour (C0, C1, ...); others follow in alphabetical order.
+LEARNER_ORDER = ("eager", "memory", "hybrid", "creps")
+PHASES = ("t_weighting", "t_fitting", "t_sampling", "t_rollout")
+SUCCESS = (("final_success_mean", "success_mean"), ("final_eval_success_mean",
+                                                     "eval_success_mean"))
+
+
+@dataclass(frozen=True)
+class Report:
+    """What :func:`write_report` produced: the folder, its files, and the warnings."""
+
+    out_dir: Path
+    files: tuple[Path, ...]
+    warnings: tuple[str, ...]
+
+
+def band_for(task: str, band: float | None = None) -> float:
+    """k of the mean +- k std band of ``task``: ``band`` if given, else the paper's value."""
+    if band is not None:
+        return float(band)
+    return PAPER_BANDS.get(task, DEFAULT_BAND)
+
+
+def learner_rank(learner: str, others: Sequence[str]) -> int:
+    """Colour index of ``learner``: its place in LEARNER_ORDER, then among the sorted others."""
+    if learner in LEARNER_ORDER:
+        return LEARNER_ORDER.index(learner)
+    return len(LEARNER_ORDER) + sorted(others).index(learner)
+
+
+def ordered_labels(df: pd.DataFrame) -> list[str]:
+    """The learner labels of ``df`` in the fixed order (by learner, then by label)."""
+    pairs = df[["learner", "label"]].drop_duplicates()
+    others = sorted(set(pairs.learner) - set(LEARNER_ORDER))
+    keys = {row.label: (learner_rank(row.learner, others), row.label)
+            for row in pairs.itertuples()}
+    return sorted(keys, key=keys.__getitem__)
+
+
+def learner_styles(df: pd.DataFrame) -> dict[str, tuple[str, str]]:
+    """label -> (colour, line style): one colour per learner everywhere, line styles for the
+    option variants of one learner."""
+    pairs = df[["learner", "label"]].drop_duplicates()
+    others = sorted(set(pairs.learner) - set(LEARNER_ORDER))
+    styles, used = {}, {}
+    for label in ordered_labels(df):
+        learner = pairs.loc[pairs.label == label, "learner"].iloc[0]
+        n = used[learner] = used.get(learner, -1) + 1
+        styles[label] = (f"C{learner_rank(learner, others) % 10}", ("-", "--", ":", "-.")[n % 4])
+    return styles
+
+
+def curve(df: pd.DataFrame, column: str) -> pd.DataFrame:
+    """Trial statistics of ``column`` per (label, iteration): rollouts (mean over trials), mean,
+    std (ddof DDOF) and n, over the rows where ``column`` is finite."""
+    rows = df[np.isfinite(df[column].to_numpy())]
+    groups = rows.groupby(["label", "iteration"], sort=True)
+    return pd.DataFrame({
+        "rollouts": groups["rollouts"].mean(),
+        "mean": groups[column].mean(),
+        "std": groups[column].std(ddof=DDOF),
+        "n": groups[column].size(),
+    })
+
+
+def rollouts_to_fraction(
+    rollouts: np.ndarray, means: np.ndarray, fraction: float = FINAL_FRACTION
+) -> float:
+    """First rollout count (T,) at which the trial-mean curve (T,) closes ``fraction`` of the gap
+    between its first and its final value: the first i with m_i >= m_0 + f (m_T - m_0) if the
+    curve rises (m_T >= m_0), or m_i <= that threshold if it falls; signs of the returns do not
+    matter. NaN for an empty curve.
+
+    >>> rollouts_to_fraction(np.array([10., 20., 30.]), np.array([-100., -6., -5.]))
+    20.0
+    """
+    if len(means) == 0:
+        return math.nan
+    threshold = means[0] + fraction * (means[-1] - means[0])
+    reached = means >= threshold if means[-1] >= means[0] else means <= threshold
+    return float(rollouts[np.argmax(reached)])
+
+
+def _final_stats(group: pd.DataFrame, column: str) -> tuple[float, float, float]:
+    """(iteration, mean, std) over trials of ``column`` at the last iteration where it is
+    finite (NaNs if it never is)."""
+    rows = group[np.isfinite(group[column].to_numpy())]
+    if rows.empty:
+        return math.nan, math.nan, math.nan
+    last = rows[rows.iteration == rows.iteration.max()][column]
+    return float(rows.iteration.max()), float(last.mean()), float(last.std(ddof=DDOF))
+
+
+def summarize_group(group: pd.DataFrame, success: Sequence[str]) -> dict[str, float]:
+    """The summary columns (module docstring) of one task x learner label."""
+    last_iterations = group.groupby(["run", "trial"]).iteration.max()
+    final_iteration = last_iterations.max()
+    final = group[group.iteration == final_iteration]
+    returns = curve(group, "mean_return")
+    updates = group[group.iteration >= 1]
+    _, eval_mean, eval_std = _final_stats(group, "eval_return")
+    out = {
+        "runs": group.run.nunique(),
+        "trials": len(last_iterations),
+        "incomplete_trials": int((last_iterations < final_iteration).sum()),
+        "final_iteration": int(final_iteration),
+        "final_rollouts": final.rollouts.mean(),
+        "final_return_mean": final.mean_return.mean(),
+        "final_return_std": final.mean_return.std(ddof=DDOF),
+        "best_return": returns["mean"].max(),
+        "rollouts_to_95pct": rollouts_to_fraction(returns["rollouts"].to_numpy(),
+                                                  returns["mean"].to_numpy()),
+        **{f"{phase}_median_s": updates[phase].median() for phase in PHASES},
+        "wall_time_s": group.t_iteration.sum(min_count=1),
+        "final_eval_return_mean": eval_mean,
+        "final_eval_return_std": eval_std,
+    }
+    for name, column in SUCCESS:
+        if name not in success:
+            continue
+        if column not in group:
+            out[name] = math.nan
+        elif column.startswith("eval_"):
+            out[name] = _final_stats(group, column)[1]
+        else:
+            out[name] = final[column].mean()
+    return out
+
+
+def summarize(df: pd.DataFrame) -> pd.DataFrame:
+    """One row per task x learner label (tasks sorted, learners in the fixed order)."""
+    success = [name for name, column in SUCCESS
+               if column in df and np.isfinite(df[column].to_numpy()).any()]
+    records = []
+    for task in sorted(df.task.unique()):
+        rows = df[df.task == task]
+        for label in ordered_labels(rows):
+            group = rows[rows.label == label]
+            records.append({"task": task, "learner": label, **summarize_group(group, success)})
+    return pd.DataFrame.from_records(records)
+
+
+def figure_stems(tasks: Sequence[str]) -> dict[str, str]:
+    """task -> file-name suffix: '' for a single task, '_<task>' for several."""
+    return {task: "" if len(tasks) == 1 else f"_{task}" for task in tasks}
+
+
+def write_report(
+    paths: Sequence[Path | str], out_dir: Path | str | None = None, band: float | None = None
+) -> Report:
+    """Read the logs below ``paths`` and write figures, summary and page to ``out_dir``
+    (default ``<paths[0]>/report``)."""
+    from npss import report_figures, report_page
+
+    if not paths:
+        raise ReportError("no PATH given")
+    if band is not None and not (math.isfinite(band) and band > 0):
+        raise ReportError(f"--band must be a positive number, got {band}")
+    df, warnings = load_runs(paths)
+    out = Path(out_dir) if out_dir is not None else Path(paths[0]) / "report"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        summary = summarize(df)
+        styles = learner_styles(df)
+        tasks = sorted(df.task.unique())
+        figures: dict[str, list[Path]] = {}
+        for task, suffix in figure_stems(tasks).items():
+            k = band_for(task, band)
+            figures[task] = report_figures.write_task_figures(
+                df[df.task == task], task, k, DDOF, styles, out, suffix)
+        summary.to_csv(out / "summary.csv", index=False)
+        bands = {task: band_for(task, band) for task in tasks}
+        pages = report_page.write_pages(summary, figures, bands, DDOF, out)
+    except OSError as error:
+        raise ReportError(f"{out}: cannot write the report: {error}") from None
+    files = [p for task in tasks for p in figures[task]]
+    return Report(out, (*files, out / "summary.csv", *pages), tuple(warnings))
+
+
+__all__ = ["Report", "ReportError", "curve", "load_runs", "rollouts_to_fraction", "summarize",
+           "write_report"]

@@ -1,0 +1,140 @@
+"""The figures of ``npss-report``: one function per panel of the paper's Figs. 3 and 4 (Sec. V;
+spec engineering.md A.6): learning curves against rollouts, phase times per iteration on a log
+axis, each the mean over trials with a band of mean +- k std over trials.
+
+matplotlib is imported lazily with the Agg backend (no display needed, deterministic output).
+On a log axis a band edge at or below zero cannot be drawn; lower edges are clipped to half the
+smallest positive mean of the panel.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from npss.report import curve, ordered_labels
+
+#: y-axis label per task (returns are sums of per-step rewards; their unit is the task's).
+RETURN_LABELS = {
+    "cartpole": "return [time steps balanced]",
+    "hole": "return [-] (negative cost)",
+}
+DPI = 120
+BAND_ALPHA = 0.25
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_curves(
+    ax: Any, curves: pd.DataFrame, x: str, band_k: float,
+    styles: dict[str, tuple[str, str]], trials: dict[str, int], log_y: bool = False,
+) -> None:
+    """Draw each label's mean (curves from :func:`npss.report.curve`) against column ``x``
+    with a band of mean +- band_k std; an empty frame gives a note instead of curves."""
+    if curves.empty:
+        ax.text(0.5, 0.5, "not in the logs", ha="center", va="center", transform=ax.transAxes)
+        return
+    means = curves["mean"].to_numpy()
+    floor = 0.5 * means[means > 0].min() if log_y and (means > 0).any() else -np.inf
+    for label in [lab for lab in styles if lab in curves.index.get_level_values("label")]:
+        c = curves.loc[label].reset_index()
+        color, linestyle = styles[label]
+        spread = band_k * c["std"].fillna(0.0).to_numpy()
+        mean = c["mean"].to_numpy()
+        lower = np.maximum(mean - spread, floor)
+        ax.plot(c[x].to_numpy(), mean, color=color, linestyle=linestyle,
+                label=f"{label} ({trials[label]} trials)")
+        ax.fill_between(c[x].to_numpy(), lower, mean + spread, color=color, alpha=BAND_ALPHA,
+                        linewidth=0)
+    if log_y:
+        ax.set_yscale("log")
+    ax.grid(True, which="major", alpha=0.3)
+    ax.legend(fontsize="small")
+
+
+def _band_text(band_k: float, ddof: int) -> str:
+    convention = {0: "numpy ddof=0", 1: "pandas ddof=1"}.get(ddof, f"ddof={ddof}")
+    return f"band: mean ± {band_k:g} std over trials ({convention})"
+
+
+def returns_figure(
+    df: pd.DataFrame, task: str, band_k: float, ddof: int,
+    styles: dict[str, tuple[str, str]], trials: dict[str, int],
+) -> Any:
+    """Fig. 3/4 left: average return of the exploratory episodes, and the held-out return of
+    the policy mean, against the number of rollouts."""
+    plt = _pyplot()
+    fig, (left, right) = plt.subplots(1, 2, figsize=(12, 4.5))
+    ylabel = RETURN_LABELS.get(task, "return [task units]")
+    for ax, column, title in (
+        (left, "mean_return", "average return of the exploratory episodes"),
+        (right, "eval_return", "held-out return of the policy mean"),
+    ):
+        plot_curves(ax, curve(df, column), "rollouts", band_k, styles, trials)
+        ax.set(title=title, xlabel="rollouts [episodes]", ylabel=ylabel)
+    fig.suptitle(f"{task}: learning curves; {_band_text(band_k, ddof)}")
+    return fig
+
+
+def time_figure(
+    df: pd.DataFrame, task: str, columns: tuple[str, ...], title: str, band_k: float,
+    ddof: int, styles: dict[str, tuple[str, str]], trials: dict[str, int],
+) -> Any:
+    """Fig. 3/4 centre and right: seconds per iteration in ``columns`` (summed), log axis,
+    against the iteration (iterations >= 1)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    rows = df[df.iteration >= 1]
+    rows = rows.assign(seconds=rows[list(columns)].sum(axis=1, min_count=len(columns)))
+    plot_curves(ax, curve(rows, "seconds"), "iteration", band_k, styles, trials, log_y=True)
+    ax.set(title=f"{task}: {title}\n{_band_text(band_k, ddof)}", xlabel="iteration",
+           ylabel="time per iteration [s] (log scale)")
+    return fig
+
+
+def save_figure(fig: Any, stem: Path) -> list[Path]:
+    """Write ``stem``.png (DPI) and ``stem``.pdf, close the figure; returns both paths."""
+    plt = _pyplot()
+    paths = [stem.with_name(stem.name + ".png"), stem.with_name(stem.name + ".pdf")]
+    try:
+        fig.tight_layout()  # once, not on every savefig as constrained layout would
+        fig.savefig(paths[0], dpi=DPI)
+        fig.savefig(paths[1])
+    finally:
+        plt.close(fig)
+    return paths
+
+
+def write_task_figures(
+    df: pd.DataFrame, task: str, band_k: float, ddof: int,
+    styles: dict[str, tuple[str, str]], out_dir: Path, suffix: str,
+) -> list[Path]:
+    """The three figures of one task (file names ``<name><suffix>.png/.pdf``)."""
+    present = {label: styles[label] for label in ordered_labels(df)}
+    trials = df.groupby("label")[["run", "trial"]].apply(lambda g: len(g.drop_duplicates()))
+    trials = {label: int(n) for label, n in trials.items()}
+    figures = {
+        "returns": returns_figure(df, task, band_k, ddof, present, trials),
+        "selection_time": time_figure(
+            df, task, ("t_weighting",), "parameter selection (weighting) time", band_k, ddof,
+            present, trials),
+        "total_time": time_figure(
+            df, task, ("t_weighting", "t_fitting"), "weighting + policy fitting time", band_k,
+            ddof, present, trials),
+    }
+    return [path for name, fig in figures.items()
+            for path in save_figure(fig, out_dir / f"{name}{suffix}")]
+
+
+__all__ = ["plot_curves", "returns_figure", "save_figure", "time_figure",
+           "write_task_figures"]

@@ -1,0 +1,319 @@
+"""npss-report: figures, summary (against pandas on the CSVs), page, MCAP fallback, bad input."""
+
+from __future__ import annotations
+
+import base64
+import io
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import matplotlib.image
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+from hypothesis import given
+from hypothesis import strategies as st
+from mcap.reader import NonSeekingReader
+
+from npss.cli.report import main
+from npss.config import RunConfig, Schedule
+from npss.learners import learner_class
+from npss.report import learner_styles, rollouts_to_fraction, summarize
+from npss.report_load import (ReportError, Run, check_comparable, load_runs, read_run,
+                              variant_labels)
+from npss.runner import run
+
+TINY = Schedule(initial=30, per_iteration=10, keep=30, iterations=3, eval_contexts=5)
+PHASES = ("t_weighting", "t_fitting", "t_sampling", "t_rollout")
+FIGURES = ("returns", "selection_time", "total_time")
+
+
+def _available(name: str) -> bool:
+    try:
+        learner_class(name)
+    except ImportError:
+        return False
+    return True
+
+
+LEARNERS = [name for name in ("eager", "memory", "hybrid", "creps") if _available(name)]
+FAST = next(name for name in ("memory", "creps", *LEARNERS) if name in LEARNERS)
+
+
+def tiny_run(out: Path, learner: str, task: str = "quadratic", **changes: object) -> Path:
+    config = dict(task=task, learner=learner, schedule=TINY, trials=2, progress=False)
+    config.update(changes)
+    return run(RunConfig(**config), out)  # type: ignore[arg-type]
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A Hydra-like multirun folder: one tiny quadratic run per available learner."""
+    root = tmp_path_factory.mktemp("sweep") / "2026-01-01" / "10-00-00"
+    for num, learner in enumerate(LEARNERS):
+        tiny_run(root / f"{num}_quadratic_{learner}", learner)
+    return root
+
+
+@pytest.fixture(scope="module")
+def report(sweep: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("report")
+    main([str(sweep), "--out", str(out)])
+    return out
+
+
+def copy_run(sweep: Path, dest: Path) -> Path:
+    source = next(p for p in sorted(sweep.iterdir()) if p.is_dir())
+    return Path(shutil.copytree(source, dest))
+
+
+def expected_summary(folders: list[Path]) -> pd.DataFrame:
+    """The summary recomputed directly with pandas/numpy from the CSVs."""
+    frames = []
+    for folder in folders:
+        learner = yaml.safe_load((folder / "config.yaml").read_text())["learner"]
+        frames.append(pd.read_csv(folder / "iterations.csv").assign(run=str(folder),
+                                                                    learner=learner))
+    records = []
+    for learner, g in pd.concat(frames).groupby("learner"):
+        final = g[g.iteration == g.iteration.max()]
+        means = g.groupby("iteration").mean_return.mean().to_numpy()
+        rollouts = g.groupby("iteration").rollouts.mean().to_numpy()
+        gap = means[-1] - means[0]
+        to_95 = next(r for r, m in zip(rollouts, means, strict=True)
+                     if (m - means[0]) * np.sign(gap) >= 0.95 * abs(gap))
+        evals = g[g.eval_return.notna()]
+        evals = evals[evals.iteration == evals.iteration.max()].eval_return.to_numpy()
+        records.append({
+            "learner": learner, "trials": len(g[["run", "trial"]].drop_duplicates()),
+            "final_return_mean": final.mean_return.mean(),
+            "final_return_std": np.std(final.mean_return.to_numpy()),
+            "best_return": means.max(), "rollouts_to_95pct": to_95,
+            **{f"{p}_median_s": np.median(g[g.iteration >= 1][p]) for p in PHASES},
+            "wall_time_s": g.t_iteration.sum(),
+            "final_eval_return_mean": evals.mean(), "final_eval_return_std": evals.std(),
+        })
+    return pd.DataFrame.from_records(records).set_index("learner")
+
+
+def test_figures_are_valid_png_and_pdf(report: Path) -> None:
+    for name in FIGURES:
+        png = (report / f"{name}.png").read_bytes()
+        assert png.startswith(b"\x89PNG\r\n\x1a\n")
+        image = matplotlib.image.imread(io.BytesIO(png))
+        assert image.ndim == 3 and min(image.shape[:2]) > 200
+        assert image.std() > 0  # not a blank canvas
+        pdf = (report / f"{name}.pdf").read_bytes()
+        assert pdf.startswith(b"%PDF") and pdf.rstrip().endswith(b"%%EOF")
+
+
+def test_summary_equals_pandas_on_the_csvs(sweep: Path, report: Path) -> None:
+    summary = pd.read_csv(report / "summary.csv").set_index("learner")
+    assert list(summary.index) == LEARNERS  # the fixed learner order
+    expected = expected_summary(sorted(p for p in sweep.iterdir() if p.is_dir()))
+    expected = expected.loc[summary.index]
+    assert (summary.task == "quadratic").all()
+    assert (summary.runs == 1).all() and (summary.incomplete_trials == 0).all()
+    assert (summary.final_iteration == TINY.iterations).all()
+    for column in expected.columns:
+        np.testing.assert_allclose(summary[column], expected[column], rtol=1e-12,
+                                   err_msg=column)
+    assert "final_success_mean" not in summary  # the quadratic task logs no success
+
+
+def test_page_embeds_every_figure_and_the_table(report: Path) -> None:
+    page = (report / "index.html").read_text()
+    for name in FIGURES:
+        data = base64.b64encode((report / f"{name}.png").read_bytes()).decode()
+        assert f"data:image/png;base64,{data}" in page
+        assert f'href="{name}.pdf"' in page
+    for learner in LEARNERS:
+        assert f"<td>{learner}</td>" in page
+    markdown = (report / "summary.md").read_text()
+    assert markdown.count("| quadratic |") == len(LEARNERS)
+
+
+def test_run_without_csv_is_reported_from_its_mcap(sweep: Path, tmp_path: Path) -> None:
+    folder = copy_run(sweep, tmp_path / "run")
+    (folder / "iterations.csv").unlink()
+    (folder / "config.yaml").unlink()  # the config comes from the MCAP metadata too
+    df, warnings = load_runs([folder])
+    assert warnings == []
+    got = summarize(df).set_index("learner")
+    source = next(p for p in sorted(sweep.iterdir()) if p.is_dir())
+    want = expected_summary([source])
+    for column in want.columns:
+        np.testing.assert_allclose(got[column], want[column], rtol=1e-12, err_msg=column)
+
+
+def _mcap_iterations(path: Path) -> int:
+    """Finished /iterations messages of a possibly truncated MCAP (the reader stops there)."""
+    count = 0
+    with open(path, "rb") as f:
+        try:
+            for _, channel, _ in NonSeekingReader(f).iter_messages(log_time_order=False):
+                count += channel.topic == "/iterations"
+        except Exception:  # noqa: BLE001 - the end of the cut file
+            pass
+    return count
+
+
+def test_truncated_mcap_contributes_its_finished_iterations(sweep: Path, tmp_path: Path) -> None:
+    folder = copy_run(sweep, tmp_path / "run")
+    full = pd.read_csv(folder / "iterations.csv")
+    (folder / "iterations.csv").unlink()
+    data = (folder / "log.mcap").read_bytes()
+    (folder / "log.mcap").write_bytes(data[: len(data) // 2])
+    n = _mcap_iterations(folder / "log.mcap")
+    assert 0 < n < len(full)
+    df, warnings = load_runs([folder])
+    assert len(df) == n
+    np.testing.assert_array_equal(df.mean_return, full.mean_return[:n])
+    assert any("truncated" in w and str(folder.resolve()) in w for w in warnings)
+    summary = summarize(df)
+    assert summary.final_iteration[0] == full.iteration[:n].max()
+    assert summary.trials[0] == full.trial[:n].nunique()
+
+
+def test_several_runs_of_one_learner_are_pooled_as_trials(sweep: Path, tmp_path: Path) -> None:
+    first, second = copy_run(sweep, tmp_path / "a"), copy_run(sweep, tmp_path / "b")
+    df, warnings = load_runs([first, second])
+    assert any("same configuration and seed" in w for w in warnings)
+    summary = summarize(df)
+    assert (summary.runs[0], summary.trials[0]) == (2, 4)
+    np.testing.assert_allclose(summary.wall_time_s[0],
+                               2 * expected_summary([first]).wall_time_s.iloc[0])
+
+
+def test_runs_with_other_learner_options_are_labelled_apart(tmp_path: Path) -> None:
+    default = tiny_run(tmp_path / "a", FAST)
+    changed = tiny_run(tmp_path / "b", FAST, learner_options={"epsilon": 2.0})
+    summary = summarize(load_runs([default, changed])[0])
+    epsilon = learner_class(FAST).Config().epsilon  # config.yaml spells out every default
+    assert set(summary.learner) == {f"{FAST} epsilon={epsilon}", f"{FAST} epsilon=2.0"}
+    assert (summary.trials == 2).all()
+
+
+def fake_run(name: str, learner_options: dict, task_options: dict) -> Run:
+    config = {"task": "quadratic", "learner": "memory", "trials": 1, "schedule": {"keep": 30},
+              "learner_options": learner_options, "task_options": task_options}
+    return Run(Path(name), config, pd.DataFrame(), "iterations.csv", ())
+
+
+def test_unset_options_count_as_defaults_and_set_ones_must_agree() -> None:
+    hand_made = fake_run("a", {}, {})  # npss.runner.run stores only the overrides
+    full = fake_run("b", {"epsilon": 1.0, "ridge": 0.1}, {"noise_std": 0.0})
+    other = fake_run("c", {"epsilon": 2.0, "ridge": 0.1}, {"noise_std": 0.0})
+    check_comparable([hand_made, full, other])  # tasks: unset options are not a conflict
+    assert variant_labels([full, fake_run("e", {"epsilon": 1.0, "ridge": 0.1}, {})]) == [
+        "memory", "memory"]
+    assert variant_labels([hand_made, full, other]) == [  # labels: unset is its own value
+        "memory epsilon=default ridge=default", "memory epsilon=1.0 ridge=0.1",
+        "memory epsilon=2.0 ridge=0.1"]
+    noisy = fake_run("d", {}, {"noise_std": 0.5})
+    with pytest.raises(ReportError, match=r"^d: cannot be compared with b .*noise_std=0.5"):
+        check_comparable([hand_made, full, noisy])
+
+
+def test_several_tasks_get_one_figure_set_each_and_warnings_are_printed(
+    sweep: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cartpole = tiny_run(tmp_path / "cartpole", FAST, task="cartpole")
+    full = pd.read_csv(cartpole / "iterations.csv")
+    text = (cartpole / "iterations.csv").read_text()
+    (cartpole / "iterations.csv").write_text(text[: len(text) - 40])  # a killed run
+    np.testing.assert_array_equal(read_run(cartpole).rows.mean_return, full.mean_return[:-1])
+    main([str(sweep), str(cartpole), "--out", str(tmp_path / "out")])
+    for name in FIGURES:
+        for task in ("quadratic", "cartpole"):
+            assert (tmp_path / "out" / f"{name}_{task}.png").exists()
+        assert not (tmp_path / "out" / f"{name}.png").exists()
+    summary = pd.read_csv(tmp_path / "out" / "summary.csv")
+    assert sorted(set(summary.task)) == ["cartpole", "quadratic"]
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("npss-report: warning: ")
+    assert str(cartpole.resolve()) in err[0] and "partial line" in err[0]
+
+
+def cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "npss.cli.report", *args],
+                          capture_output=True, text=True, timeout=60)
+
+
+def test_folder_without_logs_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    (tmp_path / "empty").mkdir()
+    result = cli(str(tmp_path / "empty"))
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1 and "Traceback" not in result.stderr
+    assert str(tmp_path / "empty") in result.stderr and "no npss run logs" in result.stderr
+
+
+def test_mixed_schedules_for_one_task_are_refused(
+    sweep: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    other = tiny_run(tmp_path / "short", FAST,
+                     schedule=Schedule(initial=30, per_iteration=10, keep=30, iterations=2,
+                                       eval_contexts=5))
+    with pytest.raises(SystemExit) as exit_info:
+        main([str(sweep), str(other), "--out", str(tmp_path / "out")])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("npss-report: error: ")
+    assert str(other.resolve()) in err and "iterations=" in err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("damage", ["config only", "unreadable mcap", "bad band"])
+def test_other_bad_inputs_exit_2_with_one_line(
+    damage: str, sweep: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder = copy_run(sweep, tmp_path / "run")
+    args = [str(folder)]
+    if damage == "config only":
+        (folder / "iterations.csv").unlink()
+        (folder / "log.mcap").unlink()
+    elif damage == "unreadable mcap":
+        (folder / "iterations.csv").unlink()
+        (folder / "log.mcap").write_bytes(b"not an mcap file")
+    else:
+        args += ["--band", "0"]
+    with pytest.raises(SystemExit) as exit_info:
+        main(args)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("npss-report: error: ")
+    assert damage == "bad band" or str(folder.resolve()) in err
+
+
+def test_learner_colours_are_fixed_and_variants_differ_in_line_style() -> None:
+    labels = ["zeta", "hybrid epsilon=1.0", "creps", "hybrid epsilon=0.5", "memory", "alpha"]
+    learners = ["zeta", "hybrid", "creps", "hybrid", "memory", "alpha"]
+    styles = learner_styles(pd.DataFrame({"label": labels, "learner": learners}))
+    assert list(styles) == ["memory", "hybrid epsilon=0.5", "hybrid epsilon=1.0", "creps",
+                            "alpha", "zeta"]
+    assert styles["memory"][0] == "C1" and styles["creps"][0] == "C3"
+    assert styles["hybrid epsilon=0.5"] == ("C2", "-")
+    assert styles["hybrid epsilon=1.0"] == ("C2", "--")
+    assert (styles["alpha"][0], styles["zeta"][0]) == ("C4", "C5")
+
+
+curves = st.lists(st.floats(-1e6, 1e6, allow_nan=False), min_size=1, max_size=30)
+
+
+@given(curves, st.sampled_from([0.25, 2.0, 8.0]))
+def test_rollouts_to_fraction_matches_a_loop_and_ignores_sign_and_scale(
+    values: list[float], scale: float
+) -> None:
+    means = np.array(values)
+    rollouts = 30.0 + 10.0 * np.arange(len(means))
+    threshold = means[0] + 0.95 * (means[-1] - means[0])
+    rising = means[-1] >= means[0]
+    want = next(r for r, m in zip(rollouts, means, strict=True)
+                if (m >= threshold if rising else m <= threshold))
+    assert rollouts_to_fraction(rollouts, means) == want
+    assert rollouts_to_fraction(rollouts, scale * means) == want  # exact: a power of two
+    if means[-1] != means[0]:
+        assert rollouts_to_fraction(rollouts, -means) == want  # negative returns alike
