@@ -1,6 +1,6 @@
 """Contract tests that every registered task passes (spec tasks.md Sec. 1, tasks/base.py).
 
-Parametrised over ``npss.tasks.TASKS``, so a newly registered task is tested automatically.
+Parametrised over the built-in tasks of ``npss.tasks.TASKS`` (add a new built-in to BUILTIN).
 References: numpy (shapes, dtypes, box bounds), the same task evaluated episode by episode,
 OmegaConf (the configs must be plain enough to become Hydra structured configs), and ``ast``
 (every config field carries a docstring).
@@ -21,7 +21,14 @@ from npss.tasks import TASKS, make_task, task_class
 N = 4  # episodes per batch: small, the hole-reaching task costs milliseconds per episode
 
 
-@pytest.fixture(params=sorted(TASKS))
+BUILTIN = ("cartpole", "hole", "quadratic")  # test-only plugins (tests/plugins.py) excluded
+
+
+def test_builtin_tasks_are_registered():
+    assert set(BUILTIN) <= set(TASKS)
+
+
+@pytest.fixture(params=BUILTIN)
 def name(request):
     return request.param
 
