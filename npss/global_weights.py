@@ -78,8 +78,12 @@ class GlobalWeightingConfig:
     """eta of the first dual, then warm-started; default 1 (O(1) on standardised returns)."""
     eta_bounds: tuple[float, float] = (1e-6, 1e6)
     """L-BFGS-B bounds on eta; default [1e-6, 1e6] (hitting one signals collapse)."""
-    dual_maxiter: int = 1000
-    """L-BFGS-B iteration cap; default 1000 (the preconditioned dual needs 15-100)."""
+    dual_maxiter: int = 200
+    """L-BFGS-B iteration cap; default 200 (the preconditioned dual needs 15-100). It binds
+    when the KL bound cannot be met, e.g. late in cart-pole when ~90 % of the returns tie at
+    500: eta then runs towards 0 and the solver would crawl for thousands of iterations (4.8 s
+    per held-out selection at n = 300 with a cap of 1000); the run goes on, flagged in
+    dual_converged = 0 and kl_ok = 0."""
     dual_gtol: float = 1e-6
     """L-BFGS-B projected-gradient tolerance, i.e. the feature-matching accuracy; default 1e-6."""
     dual_ftol: float = 1e-12

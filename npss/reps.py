@@ -205,29 +205,36 @@ def solve_dual(
     penalty = _penalty(penalty, k)
     log_q = _log_q(log_base_weights, n)
     phi_hat = np.exp(log_q) @ features
-    x0 = np.zeros(1 + k)
-    x0[0] = min(max(float(eta0), low), high)
+    # The solver works on y = [log eta, v] (spec Sec. 3.8): the same minimum, but when the KL
+    # bound cannot bind (e.g. most returns tied at the maximum, late in cart-pole) eta runs to
+    # its lower bound in a few steps instead of crawling there in thousands.
+    y0 = np.zeros(1 + k)
+    y0[0] = np.log(min(max(float(eta0), low), high))
     if v0 is not None:
-        x0[1:] = np.asarray(v0, dtype=np.float64).reshape(k)
+        y0[1:] = np.asarray(v0, dtype=np.float64).reshape(k)
 
-    def fun(x: Array) -> tuple[float, Array]:
+    def fun(y: Array) -> tuple[float, Array]:
+        x = np.concatenate([[np.exp(y[0])], y[1:]])
         g, grad, *_ = _dual(x, returns, features, epsilon, log_q, phi_hat, penalty)
+        grad = grad.copy()
+        grad[0] *= x[0]  # dg/dlog(eta) = eta dg/deta
         return g, grad
 
     result = minimize(
         fun,
-        x0,
+        y0,
         jac=True,
         method="L-BFGS-B",
-        bounds=[(low, high)] + [(None, None)] * k,
+        bounds=[(np.log(low), np.log(high))] + [(None, None)] * k,
         options={"maxiter": int(maxiter), "gtol": gtol, "ftol": ftol},
     )
-    eta = float(result.x[0])
-    g, _, p, lse, mean_delta = _dual(result.x, returns, features, epsilon, log_q, phi_hat, penalty)
+    x = np.concatenate([[np.exp(result.x[0])], result.x[1:]])
+    eta = float(x[0])
+    g, _, p, lse, mean_delta = _dual(x, returns, features, epsilon, log_q, phi_hat, penalty)
     kl = max(mean_delta / eta - lse, 0.0)  # log p_i = log q_i + delta_i / eta - lse
     return DualSolution(
         eta=eta,
-        v=result.x[1:].copy(),
+        v=x[1:].copy(),
         weights=p,
         kl=kl,
         ess=effective_sample_size(p),

@@ -56,33 +56,31 @@ def sample_gaussians(
     means: Array, covariances: Array, rng: np.random.Generator
 ) -> tuple[Array, Array, int]:
     """theta_j ~ N(means_j, covariances_j) for all j at once: returns (thetas (Q, D), the
-    covariances actually used (jittered where needed, symmetrised), number of jittered rows)."""
-    covariances = 0.5 * (covariances + np.swapaxes(covariances, 1, 2))
+    covariances actually used (symmetrised, jittered where needed), number of jittered rows)."""
     q, d = means.shape
-    factors = np.zeros_like(covariances)
-    todo = np.ones(q, dtype=bool)
-    used = covariances.copy()
-    scale = np.trace(covariances, axis1=1, axis2=2) / d
-    scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
-    for factor in SAMPLING_JITTER:
-        rows = np.flatnonzero(todo)
-        if rows.size == 0:
-            break
-        trial = covariances[rows] + (factor * scale[rows])[:, None, None] * np.eye(d)
-        chol, ok = _batched_cholesky(trial)
-        factors[rows[ok]] = chol[ok]
-        used[rows[ok]] = trial[ok]
-        todo[rows[ok]] = False
-    if todo.any():  # last resort: clip the eigenvalues
-        values, vectors = np.linalg.eigh(covariances[todo])
-        floor = 1e-4 * scale[todo][:, None]
-        fixed = (vectors * np.maximum(values, floor)[:, None, :]) @ np.swapaxes(vectors, 1, 2)
-        used[todo] = fixed
-        factors[todo] = np.linalg.cholesky(fixed)
+    covariances = 0.5 * (covariances + np.swapaxes(covariances, 1, 2))
+    factors, ok = _batched_cholesky(covariances)
+    jittered = int(np.sum(~ok))
+    if jittered:  # rare: retry the failing rows with growing jitter, then clip eigenvalues
+        scale = np.trace(covariances, axis1=1, axis2=2) / d
+        scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
+        for factor in SAMPLING_JITTER[1:]:
+            rows = np.flatnonzero(~ok)
+            if rows.size == 0:
+                break
+            trial = covariances[rows] + (factor * scale[rows])[:, None, None] * np.eye(d)
+            chol, fine = _batched_cholesky(trial)
+            factors[rows[fine]], covariances[rows[fine]] = chol[fine], trial[fine]
+            ok[rows[fine]] = True
+        if not ok.all():
+            values, vectors = np.linalg.eigh(covariances[~ok])
+            floor = 1e-4 * scale[~ok][:, None]
+            fixed = (vectors * np.maximum(values, floor)[:, None, :]) @ np.swapaxes(vectors, 1, 2)
+            covariances[~ok] = fixed
+            factors[~ok] = np.linalg.cholesky(fixed)
     z = rng.standard_normal((q, d))
     thetas = means + np.einsum("qij,qj->qi", factors, z)
-    jittered = q - int(np.sum(np.all(used == covariances, axis=(1, 2))))
-    return thetas, used, jittered
+    return thetas, covariances, jittered
 
 
 def _batched_cholesky(matrices: Array) -> tuple[Array, np.ndarray]:

@@ -57,8 +57,10 @@ class EagerConfig(GlobalWeightingConfig):
     """L-BFGS-B iteration cap of ML-II per tell (warm-started); spec Sec. 5.7 says 15-20."""
     gp_ftol: float = 1e-6
     """ML-II relative NLML-reduction tolerance: 1e-6 of an NLML of ~nD = 3e4 is 0.03 nats."""
-    gp_subsample: int = 1000
-    """ML-II runs on this many points (keeping their d) when n is larger; spec Sec. 5.7 (a)."""
+    gp_subsample: int = 600
+    """ML-II runs on this many points (keeping their d) when n is larger; spec Sec. 5.7 (a)
+    suggests 1000. 600 keeps the paper-scale tell (n = 3000) under 1 s: measured 0.8 s against
+    1.1-1.6 s with 1000, for the same 10-15 NLML evaluations per warm-started fit."""
     gp_jitter_levels: tuple[float, ...] = (1e-8, 1e-6, 1e-4)
     """Relative jitters (times s_f^2 = mean diag K_f) tried after none; spec Sec. 5.8."""
     gp_min_weight: float = 1e-12
@@ -71,8 +73,11 @@ class EagerConfig(GlobalWeightingConfig):
     """Queries whose proven variance error bound exceeds this fraction of their variance are
     computed exactly (1e-3 of a variance is 5e-4 of a std, far below sampling noise)."""
     gp_threads: int = 1
-    """BLAS threads for the GP fit and prediction; default 1: on the 2-core machine one NLML
-    evaluation (n = 1000) took 0.06 s with 1 thread and 0.25 s with 2 (other work running)."""
+    """BLAS threads for ML-II on the subsample; default 1: on the 2-core machine one NLML
+    evaluation (n = 1000) took 0.06 s with 1 thread and 0.25 s with 2 (other work running).
+    The full-n factorisation and the prediction in ``ask`` are large BLAS-3 calls and use
+    every BLAS thread (n = 3000 Cholesky: 0.26 s on 1 thread, 0.18 s on 2; 600 predictions:
+    0.042 s on 1, 0.022 s on 2)."""
 
     def __post_init__(self) -> None:
         self._validate_global_weighting()
@@ -160,7 +165,7 @@ class EagerLearner(Learner):
     def _tell(self, samples: Samples, timer: Timer) -> dict[str, float]:
         with timer("t_weighting"):
             p, diagnostics = self.weighting(samples.contexts, samples.returns)
-        with timer("t_fitting"), threadpool_limits(self.config.gp_threads, user_api="blas"):
+        with timer("t_fitting"):
             diagnostics.update(self._fit(samples, p))
         return diagnostics
 
@@ -175,8 +180,9 @@ class EagerLearner(Learner):
         targets = (samples.thetas[keep] - theta_mean) / theta_scale
         jitters = (0.0, *(float(x) for x in cfg.gp_jitter_levels))
         sub = subsample_indices(w, cfg.gp_subsample)
-        result = fit_hyperparameters(self.xi, inputs[sub], targets[sub], w[sub], self.bounds,
-                                     cfg.gp_maxiter, jitters, cfg.gp_ftol)
+        with threadpool_limits(cfg.gp_threads, user_api="blas"):
+            result = fit_hyperparameters(self.xi, inputs[sub], targets[sub], w[sub],
+                                         self.bounds, cfg.gp_maxiter, jitters, cfg.gp_ftol)
         fallback, xi = 0, result.xi
         gp = fit_gp(xi, inputs, targets, w, jitters, cfg.gp_variance_landmarks,
                     cfg.gp_variance_tolerance)
@@ -211,8 +217,7 @@ class EagerLearner(Learner):
                 ("gp_variance_min", "gp_variance_max", "gp_variance_bound_max",
                  "gp_variance_exact"), 0.0)
         queries = (contexts - policy.context_mean) / policy.context_std
-        with threadpool_limits(self.config.gp_threads, user_api="blas"):
-            mean_y, variance, bound = policy.gp.predict(queries)
+        mean_y, variance, bound = policy.gp.predict(queries)
         means = policy.theta_mean + policy.theta_scale * mean_y
         q, d = means.shape
         covariances = np.zeros((q, d, d))
