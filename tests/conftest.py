@@ -2,11 +2,26 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from npss.config import RunConfig, Schedule
 from npss.learners import LEARNERS
+
+def golden_path(name: str) -> Path:
+    """A reference file of shared/golden/: $NPSS_GOLDEN, else shared/ beside the repository
+    (where CI puts it), else /work/shared. A missing file fails the test: never skipped."""
+    candidates = [Path(os.environ["NPSS_GOLDEN"])] if "NPSS_GOLDEN" in os.environ else []
+    candidates += [Path(__file__).resolve().parents[2] / "shared" / "golden",
+                   Path("/work/shared/golden")]
+    for folder in candidates:
+        if (folder / name).exists():
+            return folder / name
+    raise FileNotFoundError(f"golden file {name} not found in {[str(c) for c in candidates]}")
+
 
 TINY = Schedule(initial=30, per_iteration=10, keep=30, iterations=3, eval_contexts=5)
 

@@ -9,10 +9,10 @@ from __future__ import annotations
 import json
 import math
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import golden_path
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -21,7 +21,7 @@ from npss.tasks.cartpole import CartPole, CartPoleConfig, euler_step, episode_ph
 
 gym = pytest.importorskip("gymnasium")
 
-GOLDEN = Path("/work/shared/golden/cartpole.json")
+GOLDEN = golden_path("cartpole.json")
 BALANCING = np.array([0.5, 1.0, 10.0, 2.0])
 
 

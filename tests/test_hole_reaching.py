@@ -8,15 +8,15 @@ wall sampling and fancy-gym's ccw loop).
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import golden_path
 
 import npss
 from npss.tasks.hole_reaching import HoleReaching, HoleReachingConfig
 
-GOLDEN = json.loads(Path("/work/shared/golden/hole_reaching.json").read_text())["rows"]
+GOLDEN = json.loads(golden_path("hole_reaching.json").read_text())["rows"]
 GOAL_INDICES = [5, 11, 17, 23, 29]
 
 
