@@ -65,10 +65,36 @@ class FaultyQuadratic(Quadratic):
         return type(episodes)(returns, episodes.details)
 
 
+def slow_down_writing(delay: float) -> None:
+    """Sleep inside every log write and checkpoint (between the CSV row, the MCAP message and the
+    checkpoint's temporary file), so that a kill at a random moment often lands mid-write."""
+    import npss.checkpoint
+    import npss.runlog
+    import npss.runner
+
+    write, save = npss.runlog.RunLog.write, npss.checkpoint.save_checkpoint
+
+    def slow_write(self: Any, topic: str, record: dict) -> None:
+        time.sleep(delay)
+        write(self, topic, record)
+        time.sleep(delay)
+
+    def slow_save(*args: Any) -> None:
+        time.sleep(delay)
+        save(*args)
+
+    npss.runlog.RunLog.write = slow_write
+    npss.runner.save_checkpoint = slow_save
+
+
 def main() -> None:
+    import os
+
     from npss.config import RunConfig
     from npss.runner import RunError, resume, run
 
+    if os.environ.get("NPSS_TEST_WRITE_DELAY"):
+        slow_down_writing(float(os.environ["NPSS_TEST_WRITE_DELAY"]))
     mode, out_dir, config = sys.argv[1], Path(sys.argv[2]), json.loads(sys.argv[3])
     cfg = RunConfig.from_dict(config)
     try:

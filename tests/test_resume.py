@@ -9,6 +9,7 @@ import resource
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +57,25 @@ def test_sigkill_then_resume_is_identical(
     process.wait()
     resumed = start("resume", out, slow_config())
     assert resumed.wait(timeout=120) == 0
+    assert_same_run(out, reference)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_sigkill_while_writing_then_resume_is_identical(
+    tmp_path: Path, reference: Path, seed: int
+) -> None:
+    """Every log write and checkpoint is slowed down, so a kill at a random time lands inside
+    one (CSV row written but not the MCAP message, checkpoint half-written, ...)."""
+    out = tmp_path / "run"
+    rng = np.random.default_rng(seed)
+    process = start("run", out, slow_config(),
+                    env={**os.environ, "NPSS_TEST_WRITE_DELAY": "0.01"})
+    wait_for_rows(out, int(rng.integers(2, 30)))
+    time.sleep(float(rng.uniform(0.0, 0.05)))
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    assert start("resume", out, slow_config()).wait(timeout=120) == 0
     assert_same_run(out, reference)
 
 
