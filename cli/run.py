@@ -76,7 +76,9 @@ def _hydra_main() -> None:
         except RunInterrupted as error:
             _fail(str(error), EXIT_INTERRUPTED)
         except (RunError, TaskFailure) as error:
-            if multirun:
+            if multirun:  # the launcher reports the job; the sweep goes on
+                overrides = " ".join(HydraConfig.get().overrides.task)
+                print(f"npss-run: error in job [{overrides}]: {error}", file=sys.stderr)
                 raise
             _fail(str(error), 1)
 
