@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import itertools
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -59,22 +61,18 @@ def _hydra_main() -> None:
         from hydra.core.hydra_config import HydraConfig
 
         from npss.config import from_hydra
-        from npss.runner import RunError, RunInterrupted, resume, run
+        from npss.runner import RunError, resume, run
         from npss.trial import TaskFailure
 
         out_dir = Path(HydraConfig.get().runtime.output_dir)
         multirun = HydraConfig.get().mode.name == "MULTIRUN"
         config = from_hydra(cfg)
         try:
-            if cfg.resume == "auto" and (out_dir / "config.yaml").exists():
-                resume(out_dir, config)  # a re-run sweep: finished jobs are skipped
-            else:
-                run(config, out_dir)
-        except KeyboardInterrupt:
-            _fail(f"aborted; continue from the last checkpoint with: npss-run resume={out_dir}",
-                  EXIT_INTERRUPTED)
-        except RunInterrupted as error:
-            _fail(str(error), EXIT_INTERRUPTED)
+            with _reported(out_dir):
+                if cfg.resume == "auto" and (out_dir / "config.yaml").exists():
+                    resume(out_dir, config)  # a re-run sweep: finished jobs are skipped
+                else:
+                    run(config, out_dir)
         except (RunError, TaskFailure) as error:
             if multirun:  # the launcher reports the job; the sweep goes on
                 overrides = " ".join(HydraConfig.get().overrides.task)
@@ -83,6 +81,20 @@ def _hydra_main() -> None:
             _fail(str(error), 1)
 
     entry()
+
+
+@contextmanager
+def _reported(out_dir: Path) -> Iterator[None]:
+    """Ctrl-C (once: after saving; twice: at once) ends with the resume command, exit 130."""
+    from npss.runner import RunInterrupted
+
+    try:
+        yield
+    except KeyboardInterrupt:
+        _fail(f"aborted; continue from the last checkpoint with: npss-run resume={out_dir}",
+              EXIT_INTERRUPTED)
+    except RunInterrupted as error:
+        _fail(str(error), EXIT_INTERRUPTED)
 
 
 def _resume_dir(overrides: list[str]) -> Path | None:
@@ -101,7 +113,7 @@ def _resume_dir(overrides: list[str]) -> Path | None:
 def _resume(run_dir: Path, overrides: list[str]) -> None:
     """Continue ``run_dir``; overrides may only change keys that do not affect results."""
     from npss.config import NON_RESULT_KEYS, RunConfig
-    from npss.runner import RunError, RunInterrupted, config_differences, load_config, resume
+    from npss.runner import RunError, config_differences, load_config, resume
     from npss.trial import TaskFailure
 
     stored = load_config(run_dir)
@@ -127,12 +139,8 @@ def _resume(run_dir: Path, overrides: list[str]) -> None:
     if differences:
         raise ConfigError(f"cannot resume {run_dir} with a changed config: {differences}")
     try:
-        resume(run_dir, new)
-    except KeyboardInterrupt:
-        _fail(f"aborted; continue from the last checkpoint with: npss-run resume={run_dir}",
-              EXIT_INTERRUPTED)
-    except RunInterrupted as error:
-        _fail(str(error), EXIT_INTERRUPTED)
+        with _reported(run_dir):
+            resume(run_dir, new)
     except (RunError, TaskFailure) as error:
         _fail(str(error), 1)
 

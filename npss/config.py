@@ -134,12 +134,16 @@ def _plain(value: Any) -> Any:
 
 
 # -- Hydra structured-config schemas ------------------------------------------------------------
-def mutable_schema(cls: type, name: str, leading: list[tuple[str, Any, Any]]) -> type:
+def mutable_schema(
+    cls: type, name: str, leading: list[tuple[str, Any, Any]], exclude: tuple[str, ...] = ()
+) -> type:
     """A non-frozen dataclass with ``leading`` fields followed by ``cls``'s fields and defaults
-    (type hints resolved), for OmegaConf."""
+    (type hints resolved; ``exclude`` left out), for OmegaConf."""
     hints = get_type_hints(cls)
     specs: list[tuple[str, Any, Any]] = list(leading)
     for f in dataclasses.fields(cls):
+        if f.name in exclude:
+            continue
         if f.default is not dataclasses.MISSING:
             default = field(default=f.default)
         else:
@@ -151,21 +155,15 @@ def mutable_schema(cls: type, name: str, leading: list[tuple[str, Any, Any]]) ->
 ScheduleSchema = mutable_schema(Schedule, "ScheduleSchema", [])
 
 
-@dataclass
-class RunSchema:
-    """The composed configuration of npss-run (conf/config.yaml)."""
-
-    learner: Any = None
-    task: Any = None
-    schedule: ScheduleSchema = field(default_factory=ScheduleSchema)  # type: ignore[valid-type]
-    trials: int = 5
-    seed: int = 0
-    jobs: int = 1
-    log_episodes: bool = True
-    checkpoint_every: int = 1
-    on_bad_return: str = "stop"
-    progress: bool = True
-    resume: Optional[str] = None  # noqa: UP007 - OmegaConf needs typing.Optional
+#: The composed configuration of npss-run (conf/config.yaml): RunConfig's top-level keys, with
+#: the learner and task as config-group nodes and ``resume`` for the CLI.
+RunSchema = mutable_schema(
+    RunConfig, "RunSchema",
+    [("learner", Any, field(default=None)), ("task", Any, field(default=None)),
+     ("schedule", ScheduleSchema, field(default_factory=ScheduleSchema)),
+     ("resume", Optional[str], field(default=None))],  # noqa: UP007 - OmegaConf needs Optional
+    exclude=("task", "learner", "task_options", "learner_options", "schedule"),
+)
 
 
 def register_schemas() -> None:
