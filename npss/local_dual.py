@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from npss.locality import flush_tiny
 from npss.regression import packed_indices
 from npss.samples import Array
 
@@ -140,6 +141,7 @@ def _evaluate(x: Array, log_q: Array, problem: _Problem, phi_hat: Array, eps: Ar
     peak = ell.max(axis=1)
     ell -= peak[:, None]
     np.exp(ell, out=ell)
+    flush_tiny(ell)  # every row keeps its maximum, 1; subnormals would slow the GEMMs down
     total = ell.sum(axis=1)
     log_partition = peak + np.log(total)  # log sum_i q_i exp(delta_i / eta)
     moments = (ell @ problem.z_moments) / total[:, None]  # E_p of [z, z z^T]
