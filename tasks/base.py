@@ -9,6 +9,7 @@ dataclass serves as the Hydra schema of the task's config group.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -31,7 +32,7 @@ class Episodes:
     details: dict[str, NDArray[Any]]
 
 
-class Task:
+class Task(ABC):
     """Base class: context box, initial search distribution, input validation.
 
     Subclasses set ``name``, ``Config``, ``detail_names``, and implement ``_rollout`` and the
@@ -47,22 +48,24 @@ class Task:
 
     # -- the box and the initial search distribution -------------------------------------------
     @property
+    @abstractmethod
     def context_low(self) -> Array:
-        raise NotImplementedError
+        """Lower corner (d_c,) of the context box."""
 
     @property
+    @abstractmethod
     def context_high(self) -> Array:
-        raise NotImplementedError
+        """Upper corner (d_c,) of the context box."""
 
     @property
+    @abstractmethod
     def init_mean(self) -> Array:
         """Mean mu0 (D,) of the initial search distribution N(mu0, diag(init_std**2))."""
-        raise NotImplementedError
 
     @property
+    @abstractmethod
     def init_std(self) -> Array:
         """Per-parameter std sigma0 (D,) of the initial search distribution."""
-        raise NotImplementedError
 
     @property
     def context_dim(self) -> int:
@@ -92,10 +95,11 @@ class Task:
         thetas, contexts = self.check_inputs(thetas, contexts)
         return self._rollout(thetas, contexts, rng, **kwargs)
 
+    @abstractmethod
     def _rollout(
         self, thetas: Array, contexts: Array, rng: np.random.Generator | None, **kwargs: Any
     ) -> Episodes:
-        raise NotImplementedError
+        """The episodes of validated inputs: returns (n,) and ``detail_names`` arrays."""
 
     def check_inputs(self, thetas: Any, contexts: Any) -> tuple[Array, Array]:
         """Validated float64 copies of thetas (n, D) and contexts (n, d_c), or a ValueError."""

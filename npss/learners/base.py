@@ -23,6 +23,7 @@ other than those two is reported by ``tell`` or by ``ask``, never by both.
 from __future__ import annotations
 
 import time
+from abc import ABC, abstractmethod
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -113,7 +114,7 @@ class Timer:
             self.times[key] += time.perf_counter() - start
 
 
-class Learner:
+class Learner(ABC):
     """Base class: validation, the prior before the first ``tell``, diagnostics bookkeeping.
 
     Subclasses set ``name``, ``Config`` (a frozen dataclass of hyperparameters),
@@ -181,15 +182,16 @@ class Learner:
         return means, covariances, {}
 
     # -- to implement ---------------------------------------------------------------------------
+    @abstractmethod
     def _tell(self, samples: Samples, timer: Timer) -> dict[str, float]:
-        raise NotImplementedError
+        """Update from the memory; the weighting/fitting phases wrapped in ``timer``."""
 
+    @abstractmethod
     def _ask(
         self, contexts: Array, rng: np.random.Generator, timer: Timer
     ) -> tuple[Array, Array, dict[str, float]]:
         """(means (Q, D), covariances (Q, D, D), diagnostics) of the search distribution at the
         query contexts; ``rng`` is for learners whose fit is itself random (most ignore it)."""
-        raise NotImplementedError
 
     # -- checkpointing --------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
