@@ -93,7 +93,9 @@ class GlobalWeightingConfig:
     ess_factor: float = 10.0
     """Post-solve check ESS >= ess_factor * D (when D is known); default 10 (spec Sec. 3.8)."""
     dual_threads: int = 1
-    """BLAS threads while solving duals; default 1 (2 threads made each step ~5x slower here)."""
+    """BLAS threads of the whole weighting step (features, held-out selection, duals); default 1
+    (2 threads made each dual step ~5x slower here). Fixed, not inherited, because floating-point
+    results depend on the thread count: a run must give the same numbers under any launcher."""
 
     def __post_init__(self) -> None:
         self._validate_global_weighting()
@@ -223,7 +225,13 @@ class GlobalWeighting:
 
     # -- the weighting step ---------------------------------------------------------------------
     def __call__(self, contexts: Array, returns: Array) -> tuple[Array, dict[str, float]]:
-        """Global weights p (n,) summing to 1 and the diagnostics (``diagnostic_keys``)."""
+        """Global weights p (n,) summing to 1 and the diagnostics (``diagnostic_keys``), computed
+        with ``dual_threads`` BLAS threads whatever the caller's setting, so that the weights do
+        not depend on the launcher or on ``jobs``."""
+        with threadpool_limits(self.config.dual_threads, user_api="blas"):
+            return self._weights(contexts, returns)
+
+    def _weights(self, contexts: Array, returns: Array) -> tuple[Array, dict[str, float]]:
         cfg = self.config
         contexts = np.asarray(contexts, dtype=np.float64)
         returns = np.asarray(returns, dtype=np.float64)

@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -61,9 +62,14 @@ def test_trials_differ_from_each_other(tmp_path: Path) -> None:
     assert not np.allclose(t0, t1)
 
 
-def test_parallel_trials_give_the_serial_numbers(tmp_path: Path) -> None:
-    serial = results(run(tiny_config(trials=3), tmp_path / "serial"))
-    parallel = results(run(tiny_config(trials=3, jobs=2), tmp_path / "parallel"))
+@pytest.mark.parametrize("learner", ["eager", "memory", "hybrid", "creps"])
+def test_parallel_trials_give_the_serial_numbers(tmp_path: Path, learner: str) -> None:
+    """Workers run with fewer BLAS threads; learners fix their thread counts, so the numbers
+    are the same (the cart-pole size makes the eager GP's factorisation multi-threaded)."""
+    schedule = Schedule(initial=300, per_iteration=60, keep=300, iterations=20, eval_contexts=5)
+    config = tiny_config(task="cartpole", learner=learner, trials=2, schedule=schedule)
+    serial = results(run(config, tmp_path / "serial"))
+    parallel = results(run(replace(config, jobs=2), tmp_path / "parallel"))
     pd.testing.assert_frame_equal(serial, parallel)
 
 

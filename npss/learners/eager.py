@@ -74,10 +74,13 @@ class EagerConfig(GlobalWeightingConfig):
     computed exactly (1e-3 of a variance is 5e-4 of a std, far below sampling noise)."""
     gp_threads: int = 1
     """BLAS threads for ML-II on the subsample; default 1: on the 2-core machine one NLML
-    evaluation (n = 1000) took 0.06 s with 1 thread and 0.25 s with 2 (other work running).
-    The full-n factorisation and the prediction in ``ask`` are large BLAS-3 calls and use
-    every BLAS thread (n = 3000 Cholesky: 0.26 s on 1 thread, 0.18 s on 2; 600 predictions:
-    0.042 s on 1, 0.022 s on 2)."""
+    evaluation (n = 1000) took 0.06 s with 1 thread and 0.25 s with 2 (other work running)."""
+    gp_solve_threads: int = 2
+    """BLAS threads for the full-n factorisation and the prediction in ``ask`` (large BLAS-3
+    calls; n = 3000 Cholesky: 0.26 s on 1 thread, 0.18 s on 2; 600 predictions: 0.042 s on 1,
+    0.022 s on 2). Default 2 = this machine's cores. Every BLAS call of the learner runs with a
+    fixed thread count, because the floating-point results depend on it: a run gives the same
+    numbers whatever the launcher or ``jobs`` (which limit the threads of worker processes)."""
 
     def __post_init__(self) -> None:
         self._validate_global_weighting()
@@ -93,7 +96,7 @@ class EagerConfig(GlobalWeightingConfig):
                 raise ValueError(f"learner.{key} must lie in {tuple(bounds)}, "
                                  f"got {getattr(self, key)!r}")
         for key, low in (("gp_maxiter", 1), ("gp_subsample", 10), ("gp_variance_landmarks", 0),
-                         ("gp_threads", 1)):
+                         ("gp_threads", 1), ("gp_solve_threads", 1)):
             value = getattr(self, key)
             if not (isinstance(value, int | np.integer) and value >= low):
                 raise ValueError(f"learner.{key} must be an integer >= {low}, got {value!r}")
@@ -165,7 +168,8 @@ class EagerLearner(Learner):
     def _tell(self, samples: Samples, timer: Timer) -> dict[str, float]:
         with timer("t_weighting"):
             p, diagnostics = self.weighting(samples.contexts, samples.returns)
-        with timer("t_fitting"):
+        with timer("t_fitting"), threadpool_limits(self.config.gp_solve_threads,
+                                                     user_api="blas"):
             diagnostics.update(self._fit(samples, p))
         return diagnostics
 
@@ -217,7 +221,8 @@ class EagerLearner(Learner):
                 ("gp_variance_min", "gp_variance_max", "gp_variance_bound_max",
                  "gp_variance_exact"), 0.0)
         queries = (contexts - policy.context_mean) / policy.context_std
-        mean_y, variance, bound = policy.gp.predict(queries)
+        with threadpool_limits(self.config.gp_solve_threads, user_api="blas"):
+            mean_y, variance, bound = policy.gp.predict(queries)
         means = policy.theta_mean + policy.theta_scale * mean_y
         q, d = means.shape
         covariances = np.zeros((q, d, d))

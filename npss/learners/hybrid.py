@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 from npss.global_weights import GlobalWeighting, GlobalWeightingConfig
 from npss.learners.base import Learner, Timer
@@ -56,18 +55,6 @@ class HybridConfig(LocalityConfig, LocalFitConfig, GlobalWeightingConfig):
     """Hyperparameters of the hybrid learner: the locality kernel, the local fit and the global
     dual (every value is a default, not from the paper; spec Sec. 10)."""
 
-    weighting_threads: int = 1
-    """BLAS threads of the global weighting call in ``tell`` (0: the BLAS default). Default (not
-    from the paper): measured on this 2-core machine at n = 3000, the Nystrom eigendecomposition
-    (500 x 500) took 0.02 s or, intermittently, 3.8 s with 2 threads; with 1 thread the whole
-    weighting call stayed at 0.08-0.12 s in every run."""
-
-    def __post_init__(self) -> None:
-        if int(self.weighting_threads) < 0:
-            raise ValueError(
-                f"learner.weighting_threads must be >= 0, got {self.weighting_threads}"
-            )
-        super().__post_init__()
 
 
 def weighting_record(locality: Locality, kl: Array, ess: Array) -> dict[str, Array]:
@@ -111,8 +98,7 @@ class HybridLearner(Learner):
 
     def _tell(self, samples: Samples, timer: Timer) -> dict[str, float]:
         self.memory = prepare_memory(samples, self.task.context_low, self.task.context_high)
-        threads = int(self.config.weighting_threads) or None
-        with timer("t_weighting"), threadpool_limits(threads, user_api="blas"):
+        with timer("t_weighting"):
             d, diagnostics = self.weighting(samples.contexts, samples.returns)
         self.log_d = np.log(np.maximum(d, np.finfo(np.float64).tiny))
         return diagnostics
