@@ -81,7 +81,7 @@ class RunConfig:
     """What a NaN/inf return or a task exception does: "stop" the run, or "drop" the episode
     (counted in the column dropped_episodes)."""
     progress: bool = True
-    """Show a progress bar (on a terminal)."""
+    """Show a progress bar (on a terminal; in a log file a line at most every 30 s)."""
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:

@@ -157,8 +157,12 @@ def _execute(
         log = RunLog(out_dir, columns(config), config_yaml, replay=replay)
     except OSError as error:
         raise RunError(f"cannot write the logs in {out_dir}: {error}") from error
-    bar = tqdm(total=total, initial=finished, disable=None if show else True,
-               desc=f"{config.task}/{config.learner}", unit="it", dynamic_ncols=True)
+    # On a terminal the bar redraws ten times a second; in a log file (a batch job) it writes a
+    # line at most every 30 s, so that long runs show progress without flooding the log.
+    terminal = sys.stderr.isatty()
+    bar = tqdm(total=total, initial=finished, disable=not show, mininterval=0.1 if terminal
+               else 30.0, desc=f"{config.task}/{config.learner}", unit="it",
+               dynamic_ncols=terminal, ascii=not terminal)
     stop = _StopOnSigint()
     try:
         for step in _steps(config, states):
