@@ -65,12 +65,8 @@ class Samples:
 
     def append(self, other: Samples) -> Samples:
         """The concatenation self ++ other (other is newer)."""
-        return Samples(
-            np.concatenate([self.contexts, other.contexts]),
-            np.concatenate([self.thetas, other.thetas]),
-            np.concatenate([self.covariances, other.covariances]),
-            np.concatenate([self.returns, other.returns]),
-        )
+        return Samples(*(_frozen(np.concatenate([getattr(self, k), getattr(other, k)]))
+                         for k in ("contexts", "thetas", "covariances", "returns")))
 
     def last(self, n: int) -> Samples:
         """The newest n samples (all of them if there are fewer): the FIFO memory."""
@@ -81,3 +77,9 @@ class Samples:
         return Samples(
             self.contexts[-n:], self.thetas[-n:], self.covariances[-n:], self.returns[-n:]
         )
+
+
+def _frozen(array: Array) -> Array:
+    """A fresh array made read-only, so that Samples keeps it without another copy."""
+    array.setflags(write=False)
+    return array

@@ -198,5 +198,5 @@ class Learner(ABC):
         """Learner state beyond the sample memory (e.g. warm starts), as plain numbers/arrays."""
         return {}
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
+    def load_state_dict(self, state: dict[str, Any]) -> None:  # noqa: B027 - stateless default
         """Restore what ``state_dict`` returned."""
