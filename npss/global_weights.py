@@ -8,14 +8,14 @@ algorithms.md Sec. 5.2-5.5 and 5.10, in its recommended form:
    RKHS penalty lambda_V ||v||^2 / 2 (``features="nystrom"``, NP-REPS), or the C-REPS features
    linear / quadratic in the box-normalised context c^ (``"linear"``, ``"quadratic"``);
 3. (l_V, lambda_V) chosen every ``cv_every`` calls by a ``cv_folds``-fold held-out dual over the
-   grid, else kept from the last selection (first call without CV: the fallback values);
+   grid on at most ``cv_subsample`` rows, else kept from the last selection;
 4. the global dual (the v.phi_hat term included) by L-BFGS-B with a warm-started eta; returns
    p (n,) summing to 1. Mean-1 weights n p, if wanted, are the caller's business.
 
 Implementation choices (defaults, not from the paper): Nystrom landmarks are the evenly strided
 memory subset (deterministic; ``tell`` has no rng); held-out folds are interleaved (index mod
 folds), so each fold mixes all iterations of the FIFO memory; the landmarks of a CV run come from
-the whole memory (contexts only, no returns), so held-out rows are mapped by the same Nystrom
+the whole (sub)set it scores (contexts only, no returns), so held-out rows are mapped by the same Nystrom
 map; the dual is preconditioned by rescaling each feature by sqrt(Var(phi_k) / eta + lambda_k),
 an exact change of variables that cut L-BFGS-B iterations 5-10x in measurements; and the dual runs
 with ``dual_threads`` BLAS threads because its matrix-vector products are too small for threading.
@@ -72,6 +72,11 @@ class GlobalWeightingConfig:
     """Run the held-out selection on calls 0, k, 2k, ...; 0 never (fallback values); default 10."""
     cv_folds: int = 5
     """Number of held-out folds; default 5."""
+    cv_subsample: int = 1000
+    """The held-out selection uses an evenly strided subset of at most this many memory rows (0:
+    all); default 1000. At n = 3000 the full selection (3 lengthscales x 5 folds x 3 penalties =
+    45 duals) took 4-5 s, a third of a 500-iteration hole trial; the subset keeps every
+    iteration of the FIFO memory and cuts it about 3x. The final dual always uses all rows."""
     feature_penalty: float = 0.0
     """lambda ||v||^2 / 2 for the linear / quadratic features; default 0 (plain C-REPS dual)."""
     eta_start: float = 1.0
@@ -113,7 +118,7 @@ class GlobalWeightingConfig:
                     "dual_ftol", "ess_factor"):
             if not float(getattr(self, key)) >= 0:
                 raise bad(key, ">= 0")
-        for key, low in (("nystrom_size", 1), ("cv_every", 0), ("cv_folds", 2),
+        for key, low in (("nystrom_size", 1), ("cv_every", 0), ("cv_folds", 2), ("cv_subsample", 0),
                          ("dual_maxiter", 1), ("dual_threads", 1)):
             value = getattr(self, key)
             if not (isinstance(value, int | np.integer) and value >= low):
@@ -204,6 +209,10 @@ class GlobalWeighting:
         """Held-out choice of (l_V, lambda_V) minimising the mean held-out dual (spec Sec. 5.5);
         returns (l_V, lambda_V, score), the fallback values and inf if no pair scored."""
         cfg = self.config
+        n = returns.shape[0]
+        if 0 < cfg.cv_subsample < n:
+            rows = strided_landmarks(n, cfg.cv_subsample)
+            contexts, returns = contexts[rows], returns[rows]
         folds = np.arange(returns.shape[0]) % cfg.cv_folds
         penalties = sorted((float(x) for x in cfg.v_penalty_grid), reverse=True)
         best = (float(cfg.v_lengthscale), float(cfg.v_penalty), np.inf)

@@ -40,9 +40,16 @@ from npss.samples import Array, Samples
 class LocalFitConfig:
     """Local linear-Gaussian fit and CECER (spec Sec. 6.3 steps 3-7 and Sec. 10)."""
 
-    gamma_per_dim: float = 0.005
-    """CECER entropy reduction per update, gamma = gamma_per_dim * D nats. Default (not from the
-    paper): 0.15 nats for D = 30 (spec Sec. 10) and the suggested ~0.005 D for the 4-D cart-pole."""
+    gamma_per_dim: float = 0.02
+    """CECER entropy reduction per update, gamma = gamma_per_dim * D nats (0.6 for the 30-D hole
+    task, 0.08 for the 4-D cart-pole policy). Default (not from the paper), measured: the bound is
+    relative to Sigma_old(c*) = sum_i q_i Sigma_i, which averages the covariances of all
+    keep / per_iteration = 5 generations in the memory and so lags the current policy; at the
+    spec's 0.005 per dimension the searched entropy fell by only ~0.04 nats per iteration on the
+    hole task (sigma / 2 over 500 iterations, not the intended / 12), exploration noise kept
+    ~35 % of the episodes colliding and the tip distance fell from 2.0 m to 1.0 m in 85
+    iterations. At 0.02 it falls ~0.115 nats per iteration (2.0 -> 0.24 m in 110 iterations);
+    cart-pole (3 trials x 100 iterations) learned as fast or faster."""
     ridge_scale: float = 1e-4
     """Slope ridge rho = ridge_scale * tr(G_slope) / d_c. Default (not from the paper): scale-aware,
     keeps the 1 + d_c normal equations regular for collinear neighbourhoods (spec Sec. 9 item 6)."""

@@ -8,6 +8,7 @@ import pytest
 from scipy.special import logsumexp
 
 from npss.global_weights import GlobalWeighting, GlobalWeightingConfig, heldout_dual
+from npss.kernels import strided_landmarks
 from npss.preprocessing import box_normalise, linear_features, standardise_returns
 from npss.reps import solve_dual
 
@@ -79,6 +80,18 @@ def test_cross_validation_schedule_and_selection(rng):
     assert (diagnostics["v_lengthscale"], diagnostics["v_penalty"]) == (1.0, 1e-3)
 
 
+def test_cross_validation_subsample_is_the_strided_subset(rng):
+    """cv_subsample = m scores exactly what the full selection scores on the strided m rows."""
+    contexts, returns = memory(rng, n=300)
+    standard = standardise_returns(returns)[0]
+    grids = dict(v_lengthscale_grid=(0.5, 2.0), v_penalty_grid=(1e-2, 1e-4), cv_folds=3)
+    sub = GlobalWeighting(GlobalWeightingConfig(cv_subsample=120, **grids), LOW, HIGH)
+    full = GlobalWeighting(GlobalWeightingConfig(cv_subsample=0, **grids), LOW, HIGH)
+    rows = strided_landmarks(300, 120)
+    assert sub.select(contexts, standard) == full.select(contexts[rows], standard[rows])
+    assert sub.select(contexts, standard) != full.select(contexts, standard)
+
+
 def test_state_dict_resumes_bit_identically(rng):
     contexts, returns = memory(rng, n=150)
     config = GlobalWeightingConfig(cv_every=3, v_lengthscale_grid=(0.5, 2.0),
@@ -116,6 +129,7 @@ def test_duplicated_contexts_and_huge_returns_stay_finite(rng):
     ({"features": "cubic"}, "learner.features"),
     ({"epsilon": 0.0}, "learner.epsilon"),
     ({"cv_folds": 1}, "learner.cv_folds"),
+    ({"cv_subsample": -1}, "learner.cv_subsample"),
     ({"v_penalty_grid": ()}, "learner.v_penalty_grid"),
     ({"eta_bounds": (1.0, 0.5)}, "learner.eta_bounds"),
     ({"nystrom_size": 2.5}, "learner.nystrom_size"),

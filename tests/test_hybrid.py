@@ -96,7 +96,7 @@ def test_resume_from_state_dict_is_bit_identical() -> None:
 
 def test_config_combines_the_three_groups_and_validates_each() -> None:
     config = HybridConfig()
-    assert (config.bandwidth, config.gamma_per_dim, config.epsilon) == (0.15, 0.005, 0.5)
+    assert (config.bandwidth, config.gamma_per_dim, config.epsilon) == (0.15, 0.02, 0.5)
     for key, value in (("bandwidth", -1.0), ("query_chunk", 0), ("features", "cubic"),
                        ("epsilon", 0.0), ("dual_threads", 0)):
         with pytest.raises(ValueError, match=f"learner.{key}"):

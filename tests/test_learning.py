@@ -11,9 +11,9 @@ from npss.trial import run_trial
 
 SCHEDULE = Schedule(initial=300, per_iteration=60, keep=300, iterations=25, eval_contexts=50)
 # CECER lowers the entropy by at most gamma = gamma_per_dim * D nats per update. The default
-# (0.005 per dimension) is sized for the paper's 500 hole iterations; in 25 iterations it would
-# keep the initial exploration noise (E||noise||^2 ~ 8 of the initial -15) by design. The test
-# checks learning, so it lets the exploration shrink ten times faster.
+# (0.02 per dimension) is sized for the paper's 500 hole iterations; in 25 iterations it would
+# keep most of the initial exploration noise (E||noise||^2 ~ 8 of the initial -15) by design.
+# The test checks learning, so it lets the exploration shrink faster.
 OPTIONS = {"memory": {"gamma_per_dim": 0.05}, "hybrid": {"gamma_per_dim": 0.05}}
 
 

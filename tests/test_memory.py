@@ -102,7 +102,7 @@ def test_matches_the_per_query_reference(name: str) -> None:
     proposals = learner.ask(queries, np.random.default_rng(1))
     weights_of = local_dual_weights(samples, 1.0) if name == "memory" else hybrid_weights(learner)
     for j, query in enumerate(queries):
-        mean, cov = reference_policy(samples, task, query, weights_of, 0.005 * 5)
+        mean, cov = reference_policy(samples, task, query, weights_of, learner.config.gamma_per_dim * 5)
         np.testing.assert_allclose(proposals.means[j], mean, rtol=1e-5, atol=1e-5)
         np.testing.assert_allclose(proposals.covariances[j], cov, rtol=1e-4, atol=1e-7)
 
