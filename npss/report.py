@@ -33,7 +33,10 @@ that stop before ``final_iteration``, the last iteration any trial reached), ``f
 ``<phase>_median_s``: median over all trials and iterations >= 1; ``wall_time_s``: the sum of
 ``t_iteration`` over all rows; ``final_eval_return_mean``/``_std``: over the trials at the last
 iteration with a held-out evaluation; where logged, ``final_success_mean`` (``success_mean`` at
-``final_iteration``) and ``final_eval_success_mean`` (at the last evaluated iteration).
+``final_iteration``) and ``final_eval_success_mean`` (at the last evaluated iteration), and in
+the same way ``final_collided_mean``, ``final_eval_collided_mean`` and
+``final_eval_distance_mean`` (hole reaching: collision rates and the policy mean's final tip
+distance in metres).
 """
 
 from __future__ import annotations
@@ -59,8 +62,15 @@ FINAL_FRACTION = 0.95
 #: Learners with a fixed colour (C0, C1, ...); others follow in alphabetical order.
 LEARNER_ORDER = ("eager", "memory", "hybrid", "creps")
 PHASES = ("t_weighting", "t_fitting", "t_sampling", "t_rollout")
-SUCCESS = (("final_success_mean", "success_mean"), ("final_eval_success_mean",
-                                                     "eval_success_mean"))
+#: Task-detail summaries (summary column, log column), written where the logs have the column:
+#: hole reaching's success and collision rates and final tip distance.
+SUCCESS = (
+    ("final_success_mean", "success_mean"),
+    ("final_eval_success_mean", "eval_success_mean"),
+    ("final_collided_mean", "collided_mean"),
+    ("final_eval_collided_mean", "eval_collided_mean"),
+    ("final_eval_distance_mean", "eval_distance_mean"),
+)
 
 
 @dataclass(frozen=True)

@@ -31,9 +31,13 @@ def table_rows(summary: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
     header = ["task", "learner", "trials", "final return", "best return",
               f"rollouts to {FINAL_FRACTION:.0%}", "weighting [s/it]", "fitting [s/it]",
               "sampling [s/it]", "rollout [s/it]", "wall time [s]", "final eval return"]
-    success = [c for c in ("final_success_mean", "final_eval_success_mean") if c in summary]
-    header += [{"final_success_mean": "final success",
-                "final_eval_success_mean": "final eval success"}[c] for c in success]
+    details = {"final_success_mean": "final success", "final_eval_success_mean":
+               "final eval success", "final_collided_mean": "final collided",
+               "final_eval_collided_mean": "final eval collided"}
+    success = [c for c in details if c in summary]
+    header += [details[c] for c in success]
+    distance = "final_eval_distance_mean" in summary
+    header += ["final eval distance [m]"] * distance
     rows = []
     for r in summary.itertuples(index=False):
         trials = f"{r.trials}" + (f" ({r.incomplete_trials} incomplete)"
@@ -47,6 +51,7 @@ def table_rows(summary: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
                  _pm(r.final_eval_return_mean, r.final_eval_return_std)]
         cells += [_number(100 * getattr(r, c), 3) + " %" if math.isfinite(getattr(r, c))
                   else "–" for c in success]
+        cells += [_number(r.final_eval_distance_mean, 3)] * distance
         rows.append(cells)
     return header, rows
 
@@ -69,8 +74,10 @@ def notes(bands: Mapping[str, float], ddof: int) -> list[str]:
         "is the initial batch); weighting and fitting are counted wherever they happen (tell "
         "or ask); wall time: the sum of t_iteration over all trials and iterations.",
         "final eval return: the held-out return of the policy mean at the last evaluated "
-        "iteration; success rates (hole reaching): the trial mean of success_mean at the "
-        "final iteration and of eval_success_mean at the last evaluated iteration.",
+        "iteration; success and collision rates (hole reaching): the trial mean of "
+        "success_mean / collided_mean at the final iteration and of eval_success_mean / "
+        "eval_collided_mean at the last evaluated iteration; final eval distance: the policy "
+        "mean's final tip-to-target distance, eval_distance_mean at that iteration.",
     ]
 
 

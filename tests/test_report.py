@@ -317,3 +317,17 @@ def test_rollouts_to_fraction_matches_a_loop_and_ignores_sign_and_scale(
     assert rollouts_to_fraction(rollouts, scale * means) == want  # exact: a power of two
     if means[-1] != means[0]:
         assert rollouts_to_fraction(rollouts, -means) == want  # negative returns alike
+
+
+def test_hole_summary_has_the_detail_rates_of_the_logs(tmp_path: Path) -> None:
+    folder = tiny_run(tmp_path / "0_hole_creps", "creps", task="hole")
+    report = tmp_path / "report"
+    assert main([str(folder), "--out", str(report)]) is None
+    summary = pd.read_csv(report / "summary.csv").iloc[0]
+    log = pd.read_csv(folder / "iterations.csv")
+    final = log[log.iteration == log.iteration.max()]
+    for column in ("success_mean", "collided_mean", "eval_success_mean", "eval_collided_mean",
+                   "eval_distance_mean"):
+        assert summary[f"final_{column}"] == pytest.approx(final[column].mean(), rel=1e-12)
+    assert 0 < summary.final_eval_distance_mean < 5  # metres, the tip to the hole bottom
+    assert "final eval distance [m]" in (report / "summary.md").read_text()
