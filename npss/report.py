@@ -30,7 +30,8 @@ that stop before ``final_iteration``, the last iteration any trial reached), ``f
 ``final_return_mean``/``_std``: over the trials at ``final_iteration`` of their
 ``mean_return``; ``best_return``: the maximum over iterations of the trial-mean curve of
 ``mean_return``; ``rollouts_to_95pct``: see :func:`rollouts_to_fraction`;
-``<phase>_median_s``: median over all trials and iterations >= 1; ``wall_time_s``: the sum of
+``<phase>_median_s`` / ``<phase>_mean_s``: median / mean over all trials and iterations >= 1 (a
+mean well above the median shows spikes); ``wall_time_s``: the sum of
 ``t_iteration`` over all rows; ``final_eval_return_mean``/``_std``: over the trials at the last
 iteration with a held-out evaluation; where logged, ``final_success_mean`` (``success_mean`` at
 ``final_iteration``) and ``final_eval_success_mean`` (at the last evaluated iteration), and in
@@ -61,7 +62,12 @@ DEFAULT_BAND = 2.0
 FINAL_FRACTION = 0.95
 #: Learners with a fixed colour (C0, C1, ...); others follow in alphabetical order.
 LEARNER_ORDER = ("eager", "memory", "hybrid", "creps")
-PHASES = ("t_weighting", "t_fitting", "t_sampling", "t_rollout")
+#: Timed phases with a ``<phase>_median_s`` summary column. weighting / fitting / sampling are
+#: the algorithmic steps wherever they run; tell (the update after a rollout batch) and ask (the
+#: per-query work for the new batch) split the same work by when it happens; eval is the
+#: held-out evaluation, iteration the whole iteration.
+PHASES = ("t_weighting", "t_fitting", "t_sampling", "t_rollout", "t_tell", "t_ask", "t_eval",
+          "t_iteration")
 #: Task-detail summaries (summary column, log column), written where the logs have the column:
 #: hole reaching's success and collision rates and final tip distance.
 SUCCESS = (
@@ -179,6 +185,7 @@ def summarize_group(group: pd.DataFrame, success: Sequence[str]) -> dict[str, fl
         "rollouts_to_95pct": rollouts_to_fraction(returns["rollouts"].to_numpy(),
                                                   returns["mean"].to_numpy()),
         **{f"{phase}_median_s": updates[phase].median() for phase in PHASES},
+        **{f"{phase}_mean_s": updates[phase].mean() for phase in PHASES},
         "wall_time_s": group.t_iteration.sum(min_count=1),
         "final_eval_return_mean": eval_mean,
         "final_eval_return_std": eval_std,

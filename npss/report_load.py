@@ -38,7 +38,8 @@ CONFIG_NAME = "config.yaml"
 #: Columns every iterations log must have.
 REQUIRED = ("trial", "iteration", "rollouts", "mean_return")
 #: Columns the report uses where present (missing ones become NaN).
-OPTIONAL = ("eval_return", "t_weighting", "t_fitting", "t_sampling", "t_rollout", "t_iteration")
+OPTIONAL = ("eval_return", "t_weighting", "t_fitting", "t_sampling", "t_rollout", "t_tell",
+            "t_ask", "t_eval", "t_iteration")
 #: Config keys that must agree between all runs of one task.
 COMPARED = ("schedule", "task_options")
 #: Options named at most in a learner label [default: keeps legends readable].

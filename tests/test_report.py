@@ -27,7 +27,8 @@ from npss.report_load import (ReportError, Run, check_comparable, load_runs, rea
 from npss.runner import run
 
 TINY = Schedule(initial=30, per_iteration=10, keep=30, iterations=3, eval_contexts=5)
-PHASES = ("t_weighting", "t_fitting", "t_sampling", "t_rollout")
+PHASES = ("t_weighting", "t_fitting", "t_sampling", "t_rollout", "t_tell", "t_ask", "t_eval",
+          "t_iteration")
 FIGURES = ("returns", "selection_time", "total_time")
 
 
@@ -93,6 +94,7 @@ def expected_summary(folders: list[Path]) -> pd.DataFrame:
             "final_return_std": np.std(final.mean_return.to_numpy()),
             "best_return": means.max(), "rollouts_to_95pct": to_95,
             **{f"{p}_median_s": np.median(g[g.iteration >= 1][p]) for p in PHASES},
+            **{f"{p}_mean_s": np.mean(g[g.iteration >= 1][p]) for p in PHASES},
             "wall_time_s": g.t_iteration.sum(),
             "final_eval_return_mean": evals.mean(), "final_eval_return_std": evals.std(),
         })
