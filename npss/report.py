@@ -8,8 +8,13 @@ Written to the output folder, per task:
   mean (``eval_return``). Both are the mean over trials with a band of mean +- k std over trials.
 - ``selection_time.png``/``.pdf``: seconds per iteration in the weighting phase (``t_weighting``,
   the paper's "parameter selection"), log axis; ``total_time.png``/``.pdf``: weighting plus
-  policy fitting (``t_weighting + t_fitting``), log axis; both against the iteration, mean with
-  the same band, iterations >= 1 (iteration 0 is the initial batch, without an update).
+  policy fitting (``t_weighting + t_fitting``), log axis; ``query_time.png``/``.pdf``: seconds
+  per iteration in ``ask`` (``t_ask``: everything done per query context for the new batch, the
+  other reading of "parameter selection"); all against the iteration, mean with the same band,
+  iterations >= 1 (iteration 0 is the initial batch, without an update).
+- ``details.png``/``.pdf``, where the logs have them (hole reaching): collision rates of the
+  exploratory episodes and of the policy mean, the policy mean's final tip distance and its
+  success rate, against rollouts.
 
 With a single task the files have these plain names; with several tasks each name gets the task
 as a suffix (``returns_hole.png``, ``returns_cartpole.png``). For all tasks together:

@@ -102,6 +102,39 @@ def time_figure(
     return fig
 
 
+#: Panels of the task-detail figure: (log column, title, log axis); drawn where logged.
+DETAIL_PANELS = (
+    ("collided_mean", "collision rate of the exploratory episodes", False),
+    ("eval_collided_mean", "collision rate of the policy mean (held-out)", False),
+    ("eval_distance_mean", "final distance of the policy mean to the target (held-out)", True),
+    ("eval_success_mean", "success rate of the policy mean (held-out)", False),
+)
+
+
+def has_details(df: pd.DataFrame) -> bool:
+    """Whether the logs have any of the DETAIL_PANELS columns (hole reaching has all; the
+    quadratic task logs a distance)."""
+    return any(column in df and np.isfinite(df[column].to_numpy()).any()
+               for column, _, _ in DETAIL_PANELS)
+
+
+def details_figure(
+    df: pd.DataFrame, task: str, band_k: float, ddof: int,
+    styles: dict[str, tuple[str, str]], trials: dict[str, int],
+) -> Any:
+    """Task details against rollouts: collision rates (exploratory and held-out), the held-out
+    distance to the target (hole reaching: the tip's, in metres; log axis) and success rate. On hole reaching one collision costs 100 and a
+    perfect reach ~0.003, so the return curves alone hide how close the policy gets."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, 2, figsize=(12, 8))
+    for ax, (column, title, log_y) in zip(axes.ravel(), DETAIL_PANELS, strict=True):
+        rows = df if column in df else df.iloc[:0].assign(**{column: []})
+        plot_curves(ax, curve(rows, column), "rollouts", band_k, styles, trials, log_y=log_y)
+        ax.set(title=title, xlabel="rollouts [episodes]")
+    fig.suptitle(f"{task}: task details; {_band_text(band_k, ddof)}")
+    return fig
+
+
 def save_figure(fig: Any, stem: Path) -> list[Path]:
     """Write ``stem``.png (DPI) and ``stem``.pdf, close the figure; returns both paths."""
     plt = _pyplot()
@@ -119,7 +152,8 @@ def write_task_figures(
     df: pd.DataFrame, task: str, band_k: float, ddof: int,
     styles: dict[str, tuple[str, str]], out_dir: Path, suffix: str,
 ) -> list[Path]:
-    """The three figures of one task (file names ``<name><suffix>.png/.pdf``)."""
+    """The figures of one task (file names ``<name><suffix>.png/.pdf``): returns,
+    selection_time, total_time, query_time, and details where the logs have task details."""
     present = {label: styles[label] for label in ordered_labels(df)}
     trials = df.groupby("label")[["run", "trial"]].apply(lambda g: len(g.drop_duplicates()))
     trials = {label: int(n) for label, n in trials.items()}
@@ -131,10 +165,15 @@ def write_task_figures(
         "total_time": time_figure(
             df, task, ("t_weighting", "t_fitting"), "weighting + policy fitting time", band_k,
             ddof, present, trials),
+        "query_time": time_figure(
+            df, task, ("t_ask",), "per-query time (ask: parameters for the new contexts)",
+            band_k, ddof, present, trials),
     }
+    if has_details(df):
+        figures["details"] = details_figure(df, task, band_k, ddof, present, trials)
     return [path for name, fig in figures.items()
             for path in save_figure(fig, out_dir / f"{name}{suffix}")]
 
 
-__all__ = ["plot_curves", "returns_figure", "save_figure", "time_figure",
-           "write_task_figures"]
+__all__ = ["details_figure", "has_details", "plot_curves", "returns_figure", "save_figure",
+           "time_figure", "write_task_figures"]

@@ -37,7 +37,7 @@ def table_rows(summary: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
     success = [c for c in details if c in summary]
     header += [details[c] for c in success]
     distance = "final_eval_distance_mean" in summary
-    header += ["final eval distance [m]"] * distance
+    header += ["final eval distance"] * distance
     rows = []
     for r in summary.itertuples(index=False):
         trials = f"{r.trials}" + (f" ({r.incomplete_trials} incomplete)"

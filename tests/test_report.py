@@ -29,7 +29,7 @@ from npss.runner import run
 TINY = Schedule(initial=30, per_iteration=10, keep=30, iterations=3, eval_contexts=5)
 PHASES = ("t_weighting", "t_fitting", "t_sampling", "t_rollout", "t_tell", "t_ask", "t_eval",
           "t_iteration")
-FIGURES = ("returns", "selection_time", "total_time")
+FIGURES = ("returns", "selection_time", "total_time", "query_time")
 
 
 def _available(name: str) -> bool:
@@ -124,6 +124,7 @@ def test_summary_equals_pandas_on_the_csvs(sweep: Path, report: Path) -> None:
         np.testing.assert_allclose(summary[column], expected[column], rtol=1e-12,
                                    err_msg=column)
     assert "final_success_mean" not in summary  # the quadratic task logs no success
+    assert (report / "details.png").exists()  # but a distance to its optimum
 
 
 def test_page_embeds_every_figure_and_the_table(report: Path) -> None:
@@ -332,4 +333,7 @@ def test_hole_summary_has_the_detail_rates_of_the_logs(tmp_path: Path) -> None:
                    "eval_distance_mean"):
         assert summary[f"final_{column}"] == pytest.approx(final[column].mean(), rel=1e-12)
     assert 0 < summary.final_eval_distance_mean < 5  # metres, the tip to the hole bottom
-    assert "final eval distance [m]" in (report / "summary.md").read_text()
+    assert "final eval distance" in (report / "summary.md").read_text()
+    png = (report / "details.png").read_bytes()
+    assert png.startswith(b"\x89PNG") and (report / "details.pdf").exists()
+    assert base64.b64encode(png).decode() in (report / "index.html").read_text()
