@@ -51,7 +51,8 @@ def table_rows(summary: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
                  _pm(r.final_eval_return_mean, r.final_eval_return_std)]
         cells += [_number(100 * getattr(r, c), 3) + " %" if math.isfinite(getattr(r, c))
                   else "–" for c in success]
-        cells += [_number(r.final_eval_distance_mean, 3)] * distance
+        if distance:
+            cells.append(_number(r.final_eval_distance_mean, 3))
         rows.append(cells)
     return header, rows
 

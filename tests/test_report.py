@@ -337,3 +337,14 @@ def test_hole_summary_has_the_detail_rates_of_the_logs(tmp_path: Path) -> None:
     png = (report / "details.png").read_bytes()
     assert png.startswith(b"\x89PNG") and (report / "details.pdf").exists()
     assert base64.b64encode(png).decode() in (report / "index.html").read_text()
+
+
+def test_cartpole_report_has_no_detail_columns(tmp_path: Path) -> None:
+    folder = tiny_run(tmp_path / "0_cartpole", FAST, task="cartpole")
+    assert main([str(folder), "--out", str(tmp_path / "report")]) is None
+    summary = pd.read_csv(tmp_path / "report" / "summary.csv")
+    assert not any(c.startswith(("final_success", "final_eval_distance")) for c in summary)
+    assert not (tmp_path / "report" / "details.png").exists()
+    lines = (tmp_path / "report" / "summary.md").read_text().splitlines()
+    header = next(line for line in lines if line.startswith("| task"))
+    assert "success" not in header and "distance" not in header

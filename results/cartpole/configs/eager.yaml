@@ -1,0 +1,96 @@
+task: cartpole
+learner: eager
+task_options:
+  context_low:
+  - 0.8
+  - 0.4
+  context_high:
+  - 1.2
+  - 0.6
+  gravity: 9.8
+  masspole: 0.1
+  force_mag: 10.0
+  tau: 0.02
+  x_threshold: 2.4
+  theta_threshold: 0.20943951023931953
+  max_steps: 500
+  init: uniform
+  init_range: 0.05
+  init_mean:
+  - 0.0
+  - 0.0
+  - 0.0
+  - 0.0
+  init_std:
+  - 1.0
+  - 1.0
+  - 1.0
+  - 1.0
+learner_options:
+  epsilon: 0.5
+  features: nystrom
+  nystrom_size: 500
+  nystrom_jitter: 1.0e-08
+  nystrom_eigen_cut: 1.0e-10
+  v_lengthscale: 1.0
+  v_penalty: 0.001
+  v_lengthscale_grid:
+  - 0.5
+  - 1.0
+  - 2.0
+  v_penalty_grid:
+  - 0.01
+  - 0.001
+  - 0.0001
+  cv_every: 10
+  cv_folds: 5
+  cv_subsample: 1000
+  feature_penalty: 0.0
+  eta_start: 1.0
+  eta_bounds:
+  - 1.0e-06
+  - 1000000.0
+  dual_maxiter: 200
+  dual_gtol: 1.0e-06
+  dual_ftol: 1.0e-12
+  kl_tolerance: 0.1
+  ess_factor: 10.0
+  dual_threads: 1
+  gp_lengthscale_bounds:
+  - 1.0
+  - 20.0
+  gp_signal_std_bounds:
+  - 0.05
+  - 10.0
+  gp_noise_std_bounds:
+  - 0.001
+  - 2.0
+  gp_lengthscale_start: 1.0
+  gp_signal_std_start: 1.0
+  gp_noise_std_start: 0.5
+  gp_maxiter: 20
+  gp_ftol: 1.0e-06
+  gp_subsample: 600
+  gp_jitter_levels:
+  - 1.0e-08
+  - 1.0e-06
+  - 0.0001
+  gp_min_weight: 1.0e-12
+  gp_variance_landmarks: 300
+  gp_variance_tolerance: 0.001
+  gp_threads: 1
+  gp_solve_threads: 2
+schedule:
+  initial: 300
+  per_iteration: 60
+  keep: 300
+  iterations: 100
+  eval_contexts: 100
+  eval_every: 1
+trials: 5
+seed: 0
+jobs: 1
+log_episodes: true
+checkpoint_every: 1
+on_bad_return: stop
+progress: true

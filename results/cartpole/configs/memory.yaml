@@ -1,0 +1,67 @@
+task: cartpole
+learner: memory
+task_options:
+  context_low:
+  - 0.8
+  - 0.4
+  context_high:
+  - 1.2
+  - 0.6
+  gravity: 9.8
+  masspole: 0.1
+  force_mag: 10.0
+  tau: 0.02
+  x_threshold: 2.4
+  theta_threshold: 0.20943951023931953
+  max_steps: 500
+  init: uniform
+  init_range: 0.05
+  init_mean:
+  - 0.0
+  - 0.0
+  - 0.0
+  - 0.0
+  init_std:
+  - 1.0
+  - 1.0
+  - 1.0
+  - 1.0
+learner_options:
+  gamma_per_dim: 0.02
+  ridge_scale: 0.0001
+  query_chunk: 600
+  jitter_scale: 1.0e-10
+  psd_tolerance: 1.0e-10
+  cecer_bisection_steps: 50
+  fit_threads: 1
+  epsilon: 1.0
+  eta0: 1.0
+  eta_min: 1.0e-06
+  eta_max: 1000000.0
+  newton_tol: 1.0e-07
+  newton_max_iter: 50
+  fraction_to_boundary: 0.99
+  eta_max_shrink: 5.0
+  armijo: 0.0001
+  max_backtracks: 30
+  dual_threads: 1
+  bandwidth: 0.15
+  adapt_bandwidth: true
+  bandwidth_growth: 1.2
+  bandwidth_max_widenings: 5
+  bandwidth_max: 0.5
+  min_ess_q_per_dim: 4.0
+schedule:
+  initial: 300
+  per_iteration: 60
+  keep: 300
+  iterations: 100
+  eval_contexts: 100
+  eval_every: 1
+trials: 5
+seed: 0
+jobs: 1
+log_episodes: true
+checkpoint_every: 1
+on_bad_return: stop
+progress: true
