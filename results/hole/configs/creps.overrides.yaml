@@ -1,0 +1,2 @@
+- learner=creps
+- task=hole

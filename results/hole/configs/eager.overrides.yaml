@@ -1,0 +1,2 @@
+- learner=eager
+- task=hole

@@ -1,0 +1,2 @@
+- learner=hybrid
+- task=hole

@@ -1,0 +1,2 @@
+- learner=memory
+- task=hole

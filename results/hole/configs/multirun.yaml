@@ -1,0 +1,276 @@
+hydra:
+  run:
+    dir: ${oc.env:NPSS_RESULTS,results}/runs/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}_${task.name}_${learner.name}
+  sweep:
+    dir: results/sweeps/paper_hole
+    subdir: ${hydra.job.num}_${task.name}_${learner.name}
+  launcher:
+    _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
+    n_jobs: 2
+    backend: null
+    prefer: processes
+    require: null
+    verbose: 0
+    timeout: null
+    pre_dispatch: 2*n_jobs
+    batch_size: auto
+    temp_folder: null
+    max_nbytes: null
+    mmap_mode: r
+  sweeper:
+    _target_: hydra._internal.core_plugins.basic_sweeper.BasicSweeper
+    max_batch_size: null
+    params: null
+  help:
+    app_name: ${hydra.job.name}
+    header: '${hydra.help.app_name} is powered by Hydra.
+
+      '
+    footer: 'Powered by Hydra (https://hydra.cc)
+
+      Use --hydra-help to view Hydra specific help
+
+      '
+    template: '${hydra.help.header}
+
+      == Configuration groups ==
+
+      Compose your configuration from those groups (group=option)
+
+
+      $APP_CONFIG_GROUPS
+
+
+      == Config ==
+
+      Override anything in the config (foo.bar=value)
+
+
+      $CONFIG
+
+
+      ${hydra.help.footer}
+
+      '
+  hydra_help:
+    template: 'Hydra (${hydra.runtime.version})
+
+      See https://hydra.cc for more info.
+
+
+      == Flags ==
+
+      $FLAGS_HELP
+
+
+      == Configuration groups ==
+
+      Compose your configuration from those groups (For example, append hydra/job_logging=disabled
+      to command line)
+
+
+      $HYDRA_CONFIG_GROUPS
+
+
+      Use ''--cfg hydra'' to Show the Hydra config.
+
+      '
+    hydra_help: ???
+  hydra_logging:
+    version: 1
+    formatters:
+      simple:
+        format: '[%(asctime)s][HYDRA] %(message)s'
+    handlers:
+      console:
+        class: logging.StreamHandler
+        formatter: simple
+        stream: ext://sys.stdout
+    root:
+      level: INFO
+      handlers:
+      - console
+    loggers:
+      logging_example:
+        level: DEBUG
+    disable_existing_loggers: false
+  job_logging:
+    version: 1
+    formatters:
+      simple:
+        format: '[%(asctime)s][%(name)s][%(levelname)s] - %(message)s'
+    handlers:
+      console:
+        class: logging.StreamHandler
+        formatter: simple
+        stream: ext://sys.stdout
+      file:
+        class: logging.FileHandler
+        formatter: simple
+        filename: ${hydra.runtime.output_dir}/${hydra.job.name}.log
+    root:
+      level: INFO
+      handlers:
+      - console
+      - file
+    disable_existing_loggers: false
+  env: {}
+  mode: MULTIRUN
+  searchpath: []
+  callbacks: {}
+  output_subdir: .hydra
+  overrides:
+    hydra:
+    - hydra/launcher=local_parallel
+    - hydra.sweep.dir=results/sweeps/paper_hole
+    - hydra.mode=MULTIRUN
+    task:
+    - learner=eager,memory,hybrid,creps
+    - task=hole
+  job:
+    name: run
+    chdir: false
+    override_dirname: learner=eager,memory,hybrid,creps,task=hole
+    id: ???
+    num: ???
+    config_name: config
+    env_set: {}
+    env_copy: []
+    config:
+      override_dirname:
+        kv_sep: '='
+        item_sep: ','
+        exclude_keys: []
+  runtime:
+    version: 1.3.8
+    version_base: '1.3'
+    cwd: /work/main
+    config_sources:
+    - path: hydra.conf
+      schema: pkg
+      provider: hydra
+    - path: npss.conf
+      schema: pkg
+      provider: main
+    - path: ''
+      schema: structured
+      provider: schema
+    output_dir: ???
+    choices:
+      task: hole
+      learner: hybrid
+      schedule: paper_hole
+      hydra/env: default
+      hydra/callbacks: null
+      hydra/job_logging: default
+      hydra/hydra_logging: default
+      hydra/hydra_help: default
+      hydra/help: default
+      hydra/sweeper: basic
+      hydra/launcher: local_parallel
+      hydra/output: default
+  verbose: false
+learner:
+  name: hybrid
+  epsilon: 0.5
+  features: nystrom
+  nystrom_size: 500
+  nystrom_jitter: 1.0e-08
+  nystrom_eigen_cut: 1.0e-10
+  v_lengthscale: 1.0
+  v_penalty: 0.001
+  v_lengthscale_grid:
+  - 0.5
+  - 1.0
+  - 2.0
+  v_penalty_grid:
+  - 0.01
+  - 0.001
+  - 0.0001
+  cv_every: 10
+  cv_folds: 5
+  cv_subsample: 1000
+  feature_penalty: 0.0
+  eta_start: 1.0
+  eta_bounds:
+  - 1.0e-06
+  - 1000000.0
+  dual_maxiter: 200
+  dual_gtol: 1.0e-06
+  dual_ftol: 1.0e-12
+  kl_tolerance: 0.1
+  ess_factor: 10.0
+  dual_threads: 1
+  gamma_per_dim: 0.02
+  ridge_scale: 0.0001
+  query_chunk: 600
+  jitter_scale: 1.0e-10
+  psd_tolerance: 1.0e-10
+  cecer_bisection_steps: 50
+  fit_threads: 1
+  bandwidth: 0.15
+  adapt_bandwidth: true
+  bandwidth_growth: 1.2
+  bandwidth_max_widenings: 5
+  bandwidth_max: 0.5
+  min_ess_q_per_dim: 4.0
+task:
+  name: hole
+  context_low:
+  - 0.1
+  - 0.5
+  - 0.5
+  context_high:
+  - 0.4
+  - 2.5
+  - 1.5
+  start_q:
+  - 1.5707963267948966
+  - 0.0
+  - 0.0
+  - 0.0
+  - 0.0
+  link_lengths:
+  - 1.0
+  - 1.0
+  - 1.0
+  - 1.0
+  - 1.0
+  collision_penalty: 100.0
+  acc_cost: 5.0e-08
+  weights_scale: 500.0
+  goal_scale: 1.0
+  alpha_phase: 2.5
+  alpha_z: 25.0
+  tau: 2.0
+  dt: 0.01
+  steps: 200
+  num_basis: 5
+  bandwidth_factor: 3.0
+  max_vel: 6.283185307179586
+  points_per_link: 100
+  success_distance: 0.005
+  init_goals:
+  - 2.0
+  - -0.7
+  - -0.7
+  - -1.1
+  - -1.2
+  init_goal_std: 0.2
+  init_weight_std: 0.05
+  chunk_episodes: 128
+schedule:
+  initial: 3000
+  per_iteration: 600
+  keep: 3000
+  iterations: 500
+  eval_contexts: 100
+  eval_every: 1
+resume: null
+trials: 5
+seed: 0
+jobs: 1
+log_episodes: true
+checkpoint_every: 1
+on_bad_return: stop
+progress: true
