@@ -17,12 +17,16 @@ intercept is not penalised (Sec. 6.3 step 3), so every moment is one GEMM shared
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
 from npss.cecer import BISECTION_STEPS, cecer
+from npss.locality import Locality, adaptive_locality
 from npss.preprocessing import box_normalise, linear_features, standardise_returns
 from npss.regression import (
     PSD_TOLERANCE,
@@ -216,6 +220,33 @@ def concatenate_policies(parts: list[LocalPolicies]) -> LocalPolicies:
     return LocalPolicies(
         **{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(parts[0])}
     )
+
+
+def fit_queries(
+    memory: MemoryArrays,
+    queries: Array,
+    config: Any,
+    min_ess: float,
+    weigh: Callable[[Locality], tuple[Array, dict[str, Array]]],
+    timer: Callable[[str], AbstractContextManager[None]],
+    weighting_phase: str,
+) -> tuple[LocalPolicies, dict[str, Array]]:
+    """The per-query part of the memory-based and hybrid learners for box-normalised queries
+    (Q, d_c), ``config.query_chunk`` at a time: the adaptive locality and the learner's fit
+    weights ``weigh(locality) -> (P (m, n), per-query diagnostic arrays)``, timed as
+    ``weighting_phase``, then the local fit, timed as ``t_fitting``. The two learners differ only
+    in ``weigh`` (a local dual, or the global weights times the locality) and in where that
+    step counts. Returns the joined policies and the per-query arrays joined over the chunks."""
+    parts, records = [], []
+    for rows in query_chunks(queries.shape[0], config.query_chunk):
+        with timer(weighting_phase):
+            locality = adaptive_locality(queries[rows], memory.contexts, config, min_ess)
+            weights, record = weigh(locality)
+        with timer("t_fitting"):
+            parts.append(fit_local(memory, weights, locality.q, queries[rows], config))
+        records.append(record)
+    joined = {key: np.concatenate([record[key] for record in records]) for key in records[0]}
+    return concatenate_policies(parts), joined
 
 
 FIT_DIAGNOSTICS = (

@@ -16,8 +16,9 @@ covariances that are not numerically positive definite), so that the held-out ev
 the means and every learner samples the same way.
 
 ``tell`` and ``ask`` both return diagnostics: a flat dict of floats whose keys are among the
-learner's ``diagnostic_keys``. The keys ``t_weighting`` and ``t_fitting`` are the wall times (s) of the weighting and policy-fitting phases that happened in that call; a key
-other than those two is reported by ``tell`` or by ``ask``, never by both.
+learner's ``diagnostic_keys``. The keys ``t_weighting`` and ``t_fitting`` are the wall times
+(s) of the weighting and policy-fitting phases that happened in that call; a key other than
+those two is reported by ``tell`` or by ``ask``, never by both.
 """
 
 from __future__ import annotations

@@ -30,17 +30,14 @@ from npss.local_fit import (
     FIT_DIAGNOSTICS,
     LocalFitConfig,
     MemoryArrays,
-    concatenate_policies,
     fit_diagnostics,
-    fit_local,
+    fit_queries,
     prepare_memory,
-    query_chunks,
 )
 from npss.locality import (
     LOCALITY_DIAGNOSTICS,
     Locality,
     LocalityConfig,
-    adaptive_locality,
     locality_diagnostics,
     reweight,
 )
@@ -56,18 +53,17 @@ class HybridConfig(LocalityConfig, LocalFitConfig, GlobalWeightingConfig):
     dual (every value is a default, not from the paper; spec Sec. 10)."""
 
 
-
 def weighting_record(locality: Locality, kl: Array, ess: Array) -> dict[str, Array]:
-    """The per-query quantities (arrays) behind the ask diagnostics of one query chunk."""
+    """The per-query quantities (arrays) behind the ask diagnostics of some queries."""
     return {
         "ess_q": locality.ess, "widenings": locality.widenings, "bandwidth": locality.bandwidth,
         "kl_u": kl, "ess_u": ess,
     }
 
 
-def weighting_diagnostics(records: list[dict[str, Array]]) -> dict[str, float]:
-    """Summaries over all queries (keys WEIGHTING_DIAGNOSTICS and LOCALITY_DIAGNOSTICS)."""
-    r = {key: np.concatenate([record[key] for record in records]) for key in records[0]}
+def weighting_diagnostics(r: dict[str, Array]) -> dict[str, float]:
+    """Summaries over all queries of the ``weighting_record`` arrays (keys WEIGHTING_DIAGNOSTICS
+    and LOCALITY_DIAGNOSTICS)."""
     return {
         **locality_diagnostics(r["ess_q"], r["widenings"], r["bandwidth"]),
         "kl_u_mean": float(r["kl_u"].mean()),
@@ -111,14 +107,13 @@ class HybridLearner(Learner):
             raise ValueError("hybrid learner: ask needs at least one context")
         queries = box_normalise(contexts, self.task.context_low, self.task.context_high)
         min_ess = cfg.min_ess_q_per_dim * self.task.param_dim
-        parts, records = [], []
-        for rows in query_chunks(queries.shape[0], cfg.query_chunk):
-            with timer("t_fitting"):
-                locality = adaptive_locality(queries[rows], memory.contexts, cfg, min_ess)
-                weights, kl, ess = reweight(locality, self.log_d)
-                parts.append(fit_local(memory, weights, locality.q, queries[rows], cfg))
-            records.append(weighting_record(locality, kl, ess))
-        policies = concatenate_policies(parts)
+
+        def weigh(locality: Locality) -> tuple[Array, dict[str, Array]]:
+            weights, kl, ess = reweight(locality, self.log_d)
+            return weights, weighting_record(locality, kl, ess)
+
+        # Alg. 3 weights globally in tell; the locality and u = q d belong to the fit here.
+        policies, records = fit_queries(memory, queries, cfg, min_ess, weigh, timer, "t_fitting")
         diagnostics = weighting_diagnostics(records)
         return policies.mean, policies.covariance, {**diagnostics, **fit_diagnostics(policies)}
 

@@ -37,19 +37,11 @@ from npss.local_fit import (
     FIT_DIAGNOSTICS,
     LocalFitConfig,
     MemoryArrays,
-    concatenate_policies,
     fit_diagnostics,
-    fit_local,
+    fit_queries,
     prepare_memory,
-    query_chunks,
 )
-from npss.locality import (
-    LOCALITY_DIAGNOSTICS,
-    Locality,
-    LocalityConfig,
-    adaptive_locality,
-    locality_diagnostics,
-)
+from npss.locality import LOCALITY_DIAGNOSTICS, Locality, LocalityConfig, locality_diagnostics
 from npss.preprocessing import box_normalise
 from npss.samples import Array, Samples
 
@@ -82,7 +74,7 @@ def local_weights(
 
 
 def weighting_record(locality: Locality, dual: LocalDualSolution) -> dict[str, Array]:
-    """The per-query quantities (arrays) behind the weighting diagnostics of one query chunk."""
+    """The per-query quantities (arrays) behind the weighting diagnostics of some queries."""
     return {
         "ess_q": locality.ess, "widenings": locality.widenings, "bandwidth": locality.bandwidth,
         "eta": dual.eta, "kl": dual.kl, "epsilon": dual.epsilon, "ess_p": dual.ess,
@@ -91,9 +83,9 @@ def weighting_record(locality: Locality, dual: LocalDualSolution) -> dict[str, A
     }
 
 
-def weighting_diagnostics(records: list[dict[str, Array]], degenerate: bool) -> dict[str, float]:
-    """Summaries over all queries (keys WEIGHTING_DIAGNOSTICS and LOCALITY_DIAGNOSTICS)."""
-    r = {key: np.concatenate([record[key] for record in records]) for key in records[0]}
+def weighting_diagnostics(r: dict[str, Array], degenerate: bool) -> dict[str, float]:
+    """Summaries over all queries of the ``weighting_record`` arrays (keys WEIGHTING_DIAGNOSTICS
+    and LOCALITY_DIAGNOSTICS)."""
     return {
         **locality_diagnostics(r["ess_q"], r["widenings"], r["bandwidth"]),
         "eta_median": float(np.median(r["eta"])),
@@ -137,14 +129,11 @@ class MemoryLearner(Learner):
             raise ValueError("memory learner: ask needs at least one context")
         queries = box_normalise(contexts, self.task.context_low, self.task.context_high)
         min_ess = cfg.min_ess_q_per_dim * self.task.param_dim
-        parts, records = [], []
-        for rows in query_chunks(queries.shape[0], cfg.query_chunk):
-            with timer("t_weighting"):
-                locality = adaptive_locality(queries[rows], memory.contexts, cfg, min_ess)
-                weights = local_weights(memory, locality, cfg)
-            with timer("t_fitting"):
-                parts.append(fit_local(memory, weights.weights, locality.q, queries[rows], cfg))
-            records.append(weighting_record(locality, weights))
-        policies = concatenate_policies(parts)
+
+        def weigh(locality: Locality) -> tuple[Array, dict[str, Array]]:
+            dual = local_weights(memory, locality, cfg)
+            return dual.weights, weighting_record(locality, dual)
+
+        policies, records = fit_queries(memory, queries, cfg, min_ess, weigh, timer, "t_weighting")
         diagnostics = weighting_diagnostics(records, memory.degenerate)
         return policies.mean, policies.covariance, {**diagnostics, **fit_diagnostics(policies)}
