@@ -73,14 +73,14 @@ LEARNER_ORDER = ("eager", "memory", "hybrid", "creps")
 #: held-out evaluation, iteration the whole iteration.
 PHASES = ("t_weighting", "t_fitting", "t_sampling", "t_rollout", "t_tell", "t_ask", "t_eval",
           "t_iteration")
-#: Task-detail summaries (summary column, log column), written where the logs have the column:
-#: hole reaching's success and collision rates and final tip distance.
-SUCCESS = (
-    ("final_success_mean", "success_mean"),
-    ("final_eval_success_mean", "eval_success_mean"),
-    ("final_collided_mean", "collided_mean"),
-    ("final_eval_collided_mean", "eval_collided_mean"),
-    ("final_eval_distance_mean", "eval_distance_mean"),
+#: Task-detail summaries, written where the logs have the column (hole reaching's success and
+#: collision rates and final tip distance): (summary column, log column, page header, is a rate).
+DETAILS = (
+    ("final_success_mean", "success_mean", "final success", True),
+    ("final_eval_success_mean", "eval_success_mean", "final eval success", True),
+    ("final_collided_mean", "collided_mean", "final collided", True),
+    ("final_eval_collided_mean", "eval_collided_mean", "final eval collided", True),
+    ("final_eval_distance_mean", "eval_distance_mean", "final eval distance", False),
 )
 
 
@@ -170,7 +170,7 @@ def _final_stats(group: pd.DataFrame, column: str) -> tuple[float, float, float]
     return float(rows.iteration.max()), float(last.mean()), float(last.std(ddof=DDOF))
 
 
-def summarize_group(group: pd.DataFrame, success: Sequence[str]) -> dict[str, float]:
+def summarize_group(group: pd.DataFrame, details: Sequence[str]) -> dict[str, float]:
     """The summary columns (module docstring) of one task x learner label."""
     last_iterations = group.groupby(["run", "trial"]).iteration.max()
     final_iteration = last_iterations.max()
@@ -195,8 +195,8 @@ def summarize_group(group: pd.DataFrame, success: Sequence[str]) -> dict[str, fl
         "final_eval_return_mean": eval_mean,
         "final_eval_return_std": eval_std,
     }
-    for name, column in SUCCESS:
-        if name not in success:
+    for name, column, _, _ in DETAILS:
+        if name not in details:
             continue
         if column not in group:
             out[name] = math.nan
@@ -209,14 +209,14 @@ def summarize_group(group: pd.DataFrame, success: Sequence[str]) -> dict[str, fl
 
 def summarize(df: pd.DataFrame) -> pd.DataFrame:
     """One row per task x learner label (tasks sorted, learners in the fixed order)."""
-    success = [name for name, column in SUCCESS
+    details = [name for name, column, _, _ in DETAILS
                if column in df and np.isfinite(df[column].to_numpy()).any()]
     records = []
     for task in sorted(df.task.unique()):
         rows = df[df.task == task]
         for label in ordered_labels(rows):
             group = rows[rows.label == label]
-            records.append({"task": task, "learner": label, **summarize_group(group, success)})
+            records.append({"task": task, "learner": label, **summarize_group(group, details)})
     return pd.DataFrame.from_records(records)
 
 

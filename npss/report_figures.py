@@ -123,13 +123,15 @@ def details_figure(
     styles: dict[str, tuple[str, str]], trials: dict[str, int],
 ) -> Any:
     """Task details against rollouts: collision rates (exploratory and held-out), the held-out
-    distance to the target (hole reaching: the tip's, in metres; log axis) and success rate. On hole reaching one collision costs 100 and a
-    perfect reach ~0.003, so the return curves alone hide how close the policy gets."""
+    distance to the target (hole reaching: the tip's, in metres; log axis) and success rate.
+    On hole reaching one collision costs 100 and a perfect reach ~0.003, so the return curves
+    alone hide how close the policy gets. A column missing from the logs gives an empty
+    panel."""
     plt = _pyplot()
     fig, axes = plt.subplots(2, 2, figsize=(12, 8))
     for ax, (column, title, log_y) in zip(axes.ravel(), DETAIL_PANELS, strict=True):
-        rows = df if column in df else df.iloc[:0].assign(**{column: []})
-        plot_curves(ax, curve(rows, column), "rollouts", band_k, styles, trials, log_y=log_y)
+        curves = curve(df, column) if column in df else pd.DataFrame()
+        plot_curves(ax, curves, "rollouts", band_k, styles, trials, log_y=log_y)
         ax.set(title=title, xlabel="rollouts [episodes]")
     fig.suptitle(f"{task}: task details; {_band_text(band_k, ddof)}")
     return fig

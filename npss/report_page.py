@@ -13,13 +13,17 @@ from pathlib import Path
 
 import pandas as pd
 
-from npss.report import FINAL_FRACTION
+from npss.report import DETAILS, FINAL_FRACTION
 
 TITLE = "npss report"
 
 
 def _number(value: float, digits: int = 4) -> str:
     return "–" if value is None or not math.isfinite(value) else f"{value:.{digits}g}"
+
+
+def _rate(value: float) -> str:
+    return f"{_number(100 * value, 3)} %" if math.isfinite(value) else "–"
 
 
 def _pm(mean: float, std: float) -> str:
@@ -31,13 +35,8 @@ def table_rows(summary: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
     header = ["task", "learner", "trials", "final return", "best return",
               f"rollouts to {FINAL_FRACTION:.0%}", "weighting [s/it]", "fitting [s/it]",
               "sampling [s/it]", "rollout [s/it]", "wall time [s]", "final eval return"]
-    details = {"final_success_mean": "final success", "final_eval_success_mean":
-               "final eval success", "final_collided_mean": "final collided",
-               "final_eval_collided_mean": "final eval collided"}
-    success = [c for c in details if c in summary]
-    header += [details[c] for c in success]
-    distance = "final_eval_distance_mean" in summary
-    header += ["final eval distance"] * distance
+    details = [(name, rate) for name, _, _, rate in DETAILS if name in summary]
+    header += [title for name, _, title, _ in DETAILS if name in summary]
     rows = []
     for r in summary.itertuples(index=False):
         trials = f"{r.trials}" + (f" ({r.incomplete_trials} incomplete)"
@@ -49,10 +48,8 @@ def table_rows(summary: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
                    for p in ("t_weighting", "t_fitting", "t_sampling", "t_rollout")),
                  _number(r.wall_time_s, 4),
                  _pm(r.final_eval_return_mean, r.final_eval_return_std)]
-        cells += [_number(100 * getattr(r, c), 3) + " %" if math.isfinite(getattr(r, c))
-                  else "–" for c in success]
-        if distance:
-            cells.append(_number(r.final_eval_distance_mean, 3))
+        cells += [_rate(getattr(r, name)) if rate else _number(getattr(r, name), 3)
+                  for name, rate in details]
         rows.append(cells)
     return header, rows
 
