@@ -1,4 +1,4 @@
-"""``npss-run``: the Hydra command line around :func:`npss.runner.run`.
+"""``npss-run``: the Hydra command line around :func:`npss.experiment.runner.run`.
 
 Before Hydra creates any folder, every job of the command (one, or each combination of a
 ``-m`` sweep) is composed and validated; a bad key, type or value ends with one line on stderr
@@ -28,7 +28,7 @@ class ConfigError(ValueError):
 
 def main() -> None:
     """Entry point of ``npss-run``."""
-    from npss.config import register_schemas
+    from npss.experiment.config import register_schemas
 
     register_schemas()
     argv = sys.argv[1:]
@@ -60,9 +60,9 @@ def _hydra_main() -> None:
     def entry(cfg: Any) -> None:
         from hydra.core.hydra_config import HydraConfig
 
-        from npss.config import from_hydra
-        from npss.runner import RunError, resume, run
-        from npss.trial import TaskFailure
+        from npss.experiment.config import from_hydra
+        from npss.experiment.runner import RunError, resume, run
+        from npss.experiment.trial import TaskFailure
 
         out_dir = Path(HydraConfig.get().runtime.output_dir)
         multirun = HydraConfig.get().mode.name == "MULTIRUN"
@@ -86,7 +86,7 @@ def _hydra_main() -> None:
 @contextmanager
 def _reported(out_dir: Path) -> Iterator[None]:
     """Ctrl-C (once: after saving; twice: at once) ends with the resume command, exit 130."""
-    from npss.runner import RunInterrupted
+    from npss.experiment.runner import RunInterrupted
 
     try:
         yield
@@ -112,9 +112,9 @@ def _resume_dir(overrides: list[str]) -> Path | None:
 
 def _resume(run_dir: Path, overrides: list[str]) -> None:
     """Continue ``run_dir``; overrides may only change keys that do not affect results."""
-    from npss.config import NON_RESULT_KEYS, RunConfig
-    from npss.runner import RunError, config_differences, load_config, resume
-    from npss.trial import TaskFailure
+    from npss.experiment.config import NON_RESULT_KEYS, RunConfig
+    from npss.experiment.runner import RunError, config_differences, load_config, resume
+    from npss.experiment.trial import TaskFailure
 
     stored = load_config(run_dir)
     new = stored
@@ -173,7 +173,7 @@ def compose_run_config(overrides: list[str]) -> Any:
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
-    from npss.config import from_hydra
+    from npss.experiment.config import from_hydra
 
     overrides = [o for o in overrides if not o.lstrip("+~").startswith("hydra")]
     GlobalHydra.instance().clear()

@@ -11,9 +11,10 @@ stochastic search (Barbaros, van Hoof, Abdolmaleki, Meger).
 (5, 10)
 """
 
-from npss.learners import LEARNERS, Learner, Proposals, make_learner
+from npss.learners.base import Learner, Proposals
+from npss.registry import LEARNERS, TASKS, make_learner, make_task
 from npss.samples import Samples
-from npss.tasks import TASKS, Episodes, Task, make_task
+from npss.tasks.base import Episodes, Task
 
 __version__ = "0.1.0"
 

@@ -1,16 +1,13 @@
-"""Squared-exponential kernels and Nystrom features (spec algorithms.md Sec. 5.4, 8.2, 8.3).
+"""Squared-exponential kernels and Nystrom features, shared by the eager learner's context baseline
+(weighting step) and its GP policy (fitting step); docs/algorithms.md, sections 5.4 and 8.3.
 
-- ``sq_distances``: pairwise squared distances by the GEMM expansion (no (n, m, d) broadcast).
 - ``rbf``: the ARD squared-exponential kernel s^2 exp(-1/2 sum_l (a_l - b_l)^2 / l_l^2).
 - Nystrom: K ~ Phi Phi^T with Phi = K_nm U diag(e)^-1/2 from K_mm + jitter I = U diag(e) U^T,
   eigenvalues below ``eigen_cut * max e`` dropped; ``NystromMap.features`` is the same map for new
   inputs, phi(c) = diag(e)^-1/2 U^T k_m(c).
 
 Landmarks are deterministic because ``tell`` has no rng: ``strided_landmarks`` takes evenly spaced
-memory indices (the memory's contexts are i.i.d., so this is a random-like subset at zero cost, the
-spec's default "random subset" without an rng); ``pivoted_cholesky`` picks them greedily by the
-largest residual variance down to a residual-trace tolerance (the spec's choice for narrow
-kernels, and used for the provable error bound of the eager predictive variance).
+memory indices (the memory's contexts are i.i.d., so this is a random-like subset at zero cost).
 """
 
 from __future__ import annotations
@@ -25,14 +22,6 @@ from npss.samples import Array
 UNDERFLOW = -69.0
 
 
-def sq_distances(a: Array, b: Array) -> Array:
-    """||a_i - b_j||^2 for a (n, d) and b (m, d) -> (n, m), by the GEMM expansion, clipped >= 0."""
-    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    if a.ndim != 2 or b.ndim != 2 or a.shape[1] != b.shape[1]:
-        raise ValueError(f"sq_distances needs (n, d) and (m, d) arrays, got {a.shape}, {b.shape}")
-    d2 = np.einsum("ij,ij->i", a, a)[:, None] + np.einsum("ij,ij->i", b, b)[None, :]
-    d2 -= 2.0 * (a @ b.T)
-    return np.maximum(d2, 0.0, out=d2)
 
 
 def _scale(lengthscales: float | Array, d: int) -> Array:
@@ -77,49 +66,6 @@ def strided_landmarks(n: int, m: int) -> Array:
     return np.unique(np.round(np.linspace(0, n - 1, m)).astype(np.int64))
 
 
-@dataclass(frozen=True)
-class PivotedCholesky:
-    """K ~ factor factor^T with ``factor`` (n, r); ``pivots`` (r,) the chosen rows in order and
-    ``residual`` (n,) the diagonal of K - factor factor^T (>= 0)."""
-
-    pivots: Array
-    factor: Array
-    residual: Array
-
-
-def pivoted_cholesky(
-    x: Array, lengthscales: float | Array, variance: float, max_rank: int, tolerance: float
-) -> PivotedCholesky:
-    """Greedy pivoted Cholesky of rbf(x, x) until trace(residual) <= tolerance or max_rank.
-
-    Deterministic: the first pivot is the lowest index of maximal residual (np.argmax).
-    Cost O(n r^2); one kernel column per pivot.
-    """
-    x = np.asarray(x, dtype=np.float64)
-    n = x.shape[0]
-    rank_cap = min(int(max_rank), n)
-    if rank_cap < 1:
-        raise ValueError(f"pivoted_cholesky needs max_rank >= 1, got {max_rank}")
-    ell = _scale(lengthscales, x.shape[1])
-    xs = x / ell
-    rows = np.zeros((rank_cap, n))  # factor^T, row j = j-th column of the factor
-    residual = np.full(n, float(variance))
-    pivots = []
-    for j in range(rank_cap):
-        if residual.sum() <= tolerance:
-            break
-        i = int(np.argmax(residual))
-        if residual[i] <= 0:
-            break
-        column = variance * np.exp(-0.5 * np.sum((xs - xs[i]) ** 2, axis=1))
-        column -= rows[:j, i] @ rows[:j]
-        column /= np.sqrt(residual[i])
-        rows[j] = column
-        residual = np.maximum(residual - column**2, 0.0)
-        residual[i] = 0.0
-        pivots.append(i)
-    r = len(pivots)
-    return PivotedCholesky(np.asarray(pivots, dtype=np.int64), rows[:r].T.copy(), residual)
 
 
 @dataclass(frozen=True)

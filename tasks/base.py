@@ -36,7 +36,8 @@ class Task(ABC):
     """Base class: context box, initial search distribution, input validation.
 
     Subclasses set ``name``, ``Config``, ``detail_names``, and implement ``_rollout`` and the
-    properties ``context_low``, ``context_high``, ``init_mean``, ``init_std``.
+    properties ``context_low``, ``context_high``, ``init_mean``, ``init_std``; bounded parameters
+    override ``param_low`` and ``param_high`` (default: unbounded).
     """
 
     name: ClassVar[str]
@@ -66,6 +67,18 @@ class Task(ABC):
     @abstractmethod
     def init_std(self) -> Array:
         """Per-parameter std sigma0 (D,) of the initial search distribution."""
+
+    @property
+    def param_low(self) -> Array:
+        """Lower corner (D,) of the parameter box. Default: -inf everywhere, theta is unbounded
+        (every finite theta is a valid policy; the search distribution is Gaussian). A task whose
+        parameters are bounded overrides this and ``param_high``."""
+        return np.full(self.param_dim, -np.inf)
+
+    @property
+    def param_high(self) -> Array:
+        """Upper corner (D,) of the parameter box. Default: +inf everywhere (see ``param_low``)."""
+        return np.full(self.param_dim, np.inf)
 
     @property
     def context_dim(self) -> int:

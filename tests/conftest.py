@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from npss.config import RunConfig, Schedule
+from npss.experiment.config import RunConfig, Schedule
 from npss.learners import LEARNERS
 
 def golden_path(name: str) -> Path:

@@ -68,11 +68,11 @@ class FaultyQuadratic(Quadratic):
 def slow_down_writing(delay: float) -> None:
     """Sleep inside every log write and checkpoint (between the CSV row, the MCAP message and the
     checkpoint's temporary file), so that a kill at a random moment often lands mid-write."""
-    import npss.checkpoint
-    import npss.runlog
-    import npss.runner
+    import npss.experiment.checkpoint
+    import npss.experiment.runlog
+    import npss.experiment.runner
 
-    write, save = npss.runlog.RunLog.write, npss.checkpoint.save_checkpoint
+    write, save = npss.experiment.runlog.RunLog.write, npss.experiment.checkpoint.save_checkpoint
 
     def slow_write(self: Any, topic: str, record: dict) -> None:
         time.sleep(delay)
@@ -90,8 +90,8 @@ def slow_down_writing(delay: float) -> None:
 def main() -> None:
     import os
 
-    from npss.config import RunConfig
-    from npss.runner import RunError, resume, run
+    from npss.experiment.config import RunConfig
+    from npss.experiment.runner import RunError, resume, run
 
     if os.environ.get("NPSS_TEST_WRITE_DELAY"):
         slow_down_writing(float(os.environ["NPSS_TEST_WRITE_DELAY"]))

@@ -1,4 +1,4 @@
-"""npss.cecer against numpy.linalg.slogdet and a scalar brentq root (spec Sec. 6.2)."""
+"""npss.fitting.cecer against numpy.linalg.slogdet and a scalar brentq root (spec Sec. 6.2)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import brentq
 
-from npss.cecer import cecer, gaussian_entropy
+from npss.fitting.cecer import cecer, gaussian_entropy
 
 
 def spd(rng: np.random.Generator, d: int, rank: int | None = None, scale: float = 1.0):

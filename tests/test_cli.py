@@ -12,7 +12,7 @@ import pytest
 from hydra import compose, initialize_config_module
 
 from npss.cli.run import ConfigError, compose_run_config
-from npss.config import from_hydra, register_schemas
+from npss.experiment.config import from_hydra, register_schemas
 
 register_schemas()
 

@@ -9,7 +9,7 @@ import pytest
 import npss
 from npss.learners.creps import CREPSConfig, positive_definite
 from npss.preprocessing import box_normalise, quadratic_features, standardise_returns
-from npss.reps import solve_dual
+from npss.weighting.dual import solve_dual
 from npss.samples import Samples
 
 

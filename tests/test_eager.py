@@ -10,8 +10,8 @@ from sklearn.gaussian_process.kernels import RBF, ConstantKernel
 
 import npss
 import npss.learners.eager as eager_module
-from npss.global_weights import GlobalWeighting
-from npss.gp import unpack
+from npss.weighting.global_weighting import GlobalWeighting
+from npss.fitting.gp import unpack
 from npss.learners.eager import EagerConfig, EagerLearner
 from npss.preprocessing import standardise_contexts
 from npss.samples import Samples

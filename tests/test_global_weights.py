@@ -1,4 +1,4 @@
-"""npss.global_weights: the eager/hybrid weighting step against a direct solve_dual, the
+"""npss.weighting.global_weighting: the eager/hybrid weighting step against a direct solve_dual, the
 optimality conditions on Nystrom features, the held-out selection, degenerate inputs, state."""
 
 from __future__ import annotations
@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from scipy.special import logsumexp
 
-from npss.global_weights import GlobalWeighting, GlobalWeightingConfig, heldout_dual
+from npss.weighting.global_weighting import GlobalWeighting, GlobalWeightingConfig, heldout_dual
 from npss.kernels import strided_landmarks
 from npss.preprocessing import box_normalise, linear_features, standardise_returns
-from npss.reps import solve_dual
+from npss.weighting.dual import solve_dual
 
 LOW, HIGH = np.array([0.0, -1.0, 2.0]), np.array([1.0, 1.0, 5.0])
 

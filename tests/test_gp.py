@@ -1,4 +1,4 @@
-"""npss.gp against scikit-learn's GaussianProcessRegressor (per-sample alpha = sigma_n^2 / d),
+"""npss.fitting.gp against scikit-learn's GaussianProcessRegressor (per-sample alpha = sigma_n^2 / d),
 finite differences, and the exact predictive variance."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from scipy.optimize import check_grad
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel
 
-from npss.gp import (
+from npss.fitting.gp import (
     cholesky_with_jitter,
     fit_gp,
     fit_hyperparameters,
@@ -79,11 +79,6 @@ def test_jitter_policy_on_a_singular_kernel(rng):
     assert jitter > 0
     low = np.tril(factor)
     np.testing.assert_allclose(low @ low.T, k_f + jitter * np.eye(30), atol=1e-12)
-    scratch = k_f.copy()  # in place: the failed attempt's lower triangle is restored first
-    factor, again = cholesky_with_jitter(scratch, np.zeros(30), 1.0, JITTERS, overwrite=True)
-    assert again == jitter
-    np.testing.assert_allclose(np.tril(factor) @ np.tril(factor).T, k_f + jitter * np.eye(30),
-                               atol=1e-12)
     none, level = cholesky_with_jitter(-np.eye(3), np.zeros(3), 1.0, JITTERS)
     assert none is None and np.isnan(level)
     # tiny noise on duplicated contexts: the GP still fits and predicts finitely

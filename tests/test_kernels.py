@@ -1,4 +1,4 @@
-"""npss.kernels against scipy's cdist and scikit-learn's RBF; Nystrom and pivoted Cholesky."""
+"""npss.kernels against scikit-learn's RBF; Nystrom features."""
 
 from __future__ import annotations
 
@@ -7,16 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
-from scipy.spatial.distance import cdist
 from sklearn.gaussian_process.kernels import RBF
 
-from npss.kernels import nystrom, pivoted_cholesky, rbf, sq_distances, strided_landmarks
-
-
-def test_sq_distances_match_cdist(rng):
-    a, b = rng.normal(size=(40, 3)) * 5 + 100, rng.normal(size=(25, 3)) * 5 + 100
-    np.testing.assert_allclose(sq_distances(a, b), cdist(a, b, "sqeuclidean"), atol=1e-9)
-    assert np.all(sq_distances(a, a) >= 0)
+from npss.kernels import nystrom, rbf, strided_landmarks
 
 
 @pytest.mark.parametrize("lengthscales", [0.7, np.array([0.3, 1.0, 4.0])])
@@ -53,7 +46,7 @@ def test_nystrom_with_all_points_reproduces_k(rng):
 
 
 def test_nystrom_residual_is_psd_on_new_points(rng):
-    """K - Phi Phi^T is a PSD kernel on any point set: the variance bound of npss.gp needs it."""
+    """K - Phi Phi^T is a PSD kernel on any point set: the variance bound of npss.fitting.gp needs it."""
     x = rng.normal(size=(200, 2))
     nmap = nystrom(x[strided_landmarks(200, 30)], np.array([0.8, 1.5]), 1.7)
     points = np.vstack([x, rng.normal(size=(50, 2)) * 2])
@@ -72,19 +65,6 @@ def test_nystrom_drops_duplicated_landmark_directions():
     assert nystrom(x, 1.0, jitter=0.0).rank == 2  # without jitter the eigenvalue cut drops them
 
 
-def test_pivoted_cholesky_meets_tolerance_and_is_deterministic(rng):
-    x = rng.normal(size=(150, 3))
-    k = rbf(x, x, 1.5, 1.0)
-    result = pivoted_cholesky(x, 1.5, 1.0, max_rank=150, tolerance=1e-6)
-    assert result.residual.sum() <= 1e-6
-    np.testing.assert_allclose(result.factor @ result.factor.T, k, atol=1e-6)
-    np.testing.assert_allclose(result.residual, np.diag(k - result.factor @ result.factor.T),
-                               atol=1e-10)
-    again = pivoted_cholesky(x, 1.5, 1.0, max_rank=150, tolerance=1e-6)
-    np.testing.assert_array_equal(result.pivots, again.pivots)
-    assert len(np.unique(result.pivots)) == len(result.pivots) < 150
-    capped = pivoted_cholesky(x, 1.5, 1.0, max_rank=5, tolerance=0.0)
-    assert capped.factor.shape == (150, 5)
 
 
 def test_strided_landmarks():

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from npss.config import RunConfig, Schedule
-from npss.trial import run_trial
+from npss.experiment.config import RunConfig, Schedule
+from npss.experiment.trial import run_trial
 
 SCHEDULE = Schedule(initial=300, per_iteration=60, keep=300, iterations=25, eval_contexts=50)
 # CECER lowers the entropy by at most gamma = gamma_per_dim * D nats per update. The default

@@ -1,4 +1,4 @@
-"""npss.local_dual: the batched Newton against per-query scipy.optimize.minimize of the dual
+"""npss.weighting.local_duals: the batched Newton against per-query scipy.optimize.minimize of the dual
 written with scipy.special.logsumexp(..., b=q), and the optimality conditions (spec Sec. 3)."""
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ from scipy.optimize import minimize
 from scipy.special import logsumexp
 
 import npss
-from npss.local_dual import LocalDualConfig, capped_epsilon, solve_local_duals
-from npss.locality import LocalityConfig, adaptive_locality
+from npss.weighting.local_duals import LocalDualConfig, capped_epsilon, solve_local_duals
+from npss.weighting.locality import LocalityConfig, adaptive_locality
 from npss.preprocessing import linear_features, standardise_returns
 
 

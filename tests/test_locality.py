@@ -1,4 +1,4 @@
-"""npss.locality against scipy.spatial.distance.cdist and scipy.special.logsumexp."""
+"""npss.weighting.locality against scipy.spatial.distance.cdist and scipy.special.logsumexp."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from scipy.spatial.distance import cdist
 from scipy.special import logsumexp
 from scipy.stats import entropy
 
-from npss.locality import (
+from npss.weighting.locality import (
     Locality,
     LocalityConfig,
     adaptive_locality,

@@ -1,4 +1,4 @@
-"""npss.regression against numpy.linalg.lstsq, the ridge normal equations and numpy.cov."""
+"""npss.fitting.regression against numpy.linalg.lstsq, the ridge normal equations and numpy.cov."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from npss.regression import (
+from npss.fitting.regression import (
     prepare_design,
     solve_moments,
     weighted_linear_gaussian,

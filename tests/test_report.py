@@ -19,12 +19,12 @@ from hypothesis import strategies as st
 from mcap.reader import NonSeekingReader
 
 from npss.cli.report import main
-from npss.config import RunConfig, Schedule
+from npss.experiment.config import RunConfig, Schedule
 from npss.learners import learner_class
 from npss.report import learner_styles, rollouts_to_fraction, summarize
-from npss.report_load import (ReportError, Run, check_comparable, load_runs, read_run,
+from npss.report.load import (ReportError, Run, check_comparable, load_runs, read_run,
                               variant_labels)
-from npss.runner import run
+from npss.experiment.runner import run
 
 TINY = Schedule(initial=30, per_iteration=10, keep=30, iterations=3, eval_contexts=5)
 PHASES = ("t_weighting", "t_fitting", "t_sampling", "t_rollout", "t_tell", "t_ask", "t_eval",
@@ -207,7 +207,7 @@ def fake_run(name: str, learner_options: dict, task_options: dict) -> Run:
 
 
 def test_unset_options_count_as_defaults_and_set_ones_must_agree() -> None:
-    hand_made = fake_run("a", {}, {})  # npss.runner.run stores only the overrides
+    hand_made = fake_run("a", {}, {})  # npss.experiment.runner.run stores only the overrides
     full = fake_run("b", {"epsilon": 1.0, "ridge": 0.1}, {"noise_std": 0.0})
     other = fake_run("c", {"epsilon": 2.0, "ridge": 0.1}, {"noise_std": 0.0})
     check_comparable([hand_made, full, other])  # tasks: unset options are not a conflict

@@ -1,4 +1,4 @@
-"""npss.reps: the dual against a naive scipy formula, its gradient against finite differences,
+"""npss.weighting.dual: the dual against a naive scipy formula, its gradient against finite differences,
 the solver's optimality conditions, and the invariances of spec algorithms.md Sec. 3.7."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from scipy.optimize import check_grad
 from scipy.special import logsumexp
 from scipy.stats import entropy
 
-from npss.reps import effective_sample_size, kl_divergence, reps_dual, reps_weights, solve_dual
+from npss.weighting.dual import effective_sample_size, kl_divergence, reps_dual, reps_weights, solve_dual
 
 
 def problem(rng: np.random.Generator, n: int = 60, k: int = 3, local: bool = False):

@@ -18,10 +18,10 @@ import pytest
 from conftest import tiny_config
 from test_runner import results, slow_config, start, wait_for_rows
 
-from npss.config import RunConfig
-from npss.runlog import read_mcap
-from npss.runner import RunError, resume, run
-from npss.trial import TaskFailure
+from npss.experiment.config import RunConfig
+from npss.experiment.runlog import read_mcap
+from npss.experiment.runner import RunError, resume, run
+from npss.experiment.trial import TaskFailure
 
 
 @pytest.fixture(scope="module")

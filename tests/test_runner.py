@@ -16,9 +16,9 @@ import plugins  # noqa: F401 - registers the test-only tasks
 import pytest
 from conftest import tiny_config
 
-from npss.config import Schedule
-from npss.runlog import read_iterations, read_mcap
-from npss.runner import RunError, run
+from npss.experiment.config import Schedule
+from npss.experiment.runlog import read_iterations, read_mcap
+from npss.experiment.runner import RunError, run
 
 PLUGINS = Path(__file__).with_name("plugins.py")
 

@@ -32,6 +32,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from npss.numerics import jittered_cholesky
 from npss.samples import Array, Samples
 
 TIME_KEYS = ("t_weighting", "t_fitting")
@@ -58,46 +59,26 @@ def sample_gaussians(
     means: Array, covariances: Array, rng: np.random.Generator
 ) -> tuple[Array, Array, int]:
     """theta_j ~ N(means_j, covariances_j) for all j at once: returns (thetas (Q, D), the
-    covariances actually used (symmetrised, jittered where needed), number of jittered rows)."""
+    covariances actually used (symmetrised, jittered where needed), number of jittered rows).
+    A covariance that no jitter level makes positive definite has its eigenvalues clipped at
+    1e-4 tr / D."""
     q, d = means.shape
     covariances = 0.5 * (covariances + np.swapaxes(covariances, 1, 2))
-    factors, ok = _batched_cholesky(covariances)
-    jittered = int(np.sum(~ok))
-    if jittered:  # rare: retry the failing rows with growing jitter, then clip eigenvalues
-        scale = np.trace(covariances, axis1=1, axis2=2) / d
+    chol = jittered_cholesky(covariances, SAMPLING_JITTER[1:])
+    factors, covariances = chol.factors, chol.matrices
+    failed = chol.failed
+    if failed.any():  # pathological: clip the eigenvalues
+        covariances = covariances.copy()
+        scale = np.trace(covariances[failed], axis1=1, axis2=2) / d
         scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
-        for factor in SAMPLING_JITTER[1:]:
-            rows = np.flatnonzero(~ok)
-            if rows.size == 0:
-                break
-            trial = covariances[rows] + (factor * scale[rows])[:, None, None] * np.eye(d)
-            chol, fine = _batched_cholesky(trial)
-            factors[rows[fine]], covariances[rows[fine]] = chol[fine], trial[fine]
-            ok[rows[fine]] = True
-        if not ok.all():
-            values, vectors = np.linalg.eigh(covariances[~ok])
-            floor = 1e-4 * scale[~ok][:, None]
-            fixed = (vectors * np.maximum(values, floor)[:, None, :]) @ np.swapaxes(vectors, 1, 2)
-            covariances[~ok] = fixed
-            factors[~ok] = np.linalg.cholesky(fixed)
+        values, vectors = np.linalg.eigh(covariances[failed])
+        floor = 1e-4 * scale[:, None]
+        fixed = (vectors * np.maximum(values, floor)[:, None, :]) @ np.swapaxes(vectors, 1, 2)
+        covariances[failed] = fixed
+        factors[failed] = np.linalg.cholesky(fixed)
     z = rng.standard_normal((q, d))
     thetas = means + np.einsum("qij,qj->qi", factors, z)
-    return thetas, covariances, jittered
-
-
-def _batched_cholesky(matrices: Array) -> tuple[Array, np.ndarray]:
-    """Cholesky factors of a stack, and which ones succeeded (the rest are zeros)."""
-    try:
-        return np.linalg.cholesky(matrices), np.ones(len(matrices), dtype=bool)
-    except np.linalg.LinAlgError:
-        ok = np.ones(len(matrices), dtype=bool)
-        out = np.zeros_like(matrices)
-        for i, m in enumerate(matrices):  # only reached when some matrix is not PD
-            try:
-                out[i] = np.linalg.cholesky(m)
-            except np.linalg.LinAlgError:
-                ok[i] = False
-        return out, ok
+    return thetas, covariances, int(np.count_nonzero(chol.levels != 0))
 
 
 class Timer:

@@ -1,13 +1,13 @@
 """Contextual REPS with hand-chosen features: the parametric baseline (spec algorithms.md Sec. 4).
 
-``tell``: the global C-REPS dual (weighting phase; ``npss.global_weights`` with quadratic context
+``tell``: the global C-REPS dual (weighting phase; ``npss.weighting.global_weighting`` with quadratic context
 features by default), then the linear-Gaussian policy theta ~ N(W^T psi(c), Sigma) with
 psi(c) = [1, c^] on the box-normalised context (fitting phase)::
 
     W = (Psi^T P Psi + rho J)^-1 Psi^T P Theta,   J = diag(0, 1, ..., 1)  (no ridge on the bias)
     Sigma = sum_i p_i r_i r_i^T,                  r_i = theta_i - W^T psi_i  (around the new W)
 
-both by ``npss.regression.weighted_linear_gaussian`` with Q = 1. If Sigma is not numerically
+both by ``npss.fitting.regression.weighted_linear_gaussian`` with Q = 1. If Sigma is not numerically
 positive definite, the smallest jitter delta I, delta = level tr(Sigma) / D, that makes its Cholesky
 succeed is added and reported. ``ask`` returns the distribution at each context; the base class
 samples it.
@@ -20,11 +20,12 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from npss.global_weights import GlobalWeighting, GlobalWeightingConfig
+from npss.fitting.regression import weighted_linear_gaussian
 from npss.learners.base import Learner, Timer
+from npss.numerics import jittered_cholesky
 from npss.preprocessing import box_normalise
-from npss.regression import weighted_linear_gaussian
 from npss.samples import Array, Samples
+from npss.weighting.global_weighting import GlobalWeighting, GlobalWeightingConfig
 
 
 @dataclass(frozen=True)
@@ -54,15 +55,11 @@ def positive_definite(covariance: Array, levels: tuple[float, ...]) -> tuple[Arr
     covariance = 0.5 * (covariance + covariance.T)
     d = covariance.shape[0]
     scale = max(float(np.trace(covariance)) / d, np.finfo(np.float64).tiny)
-    for delta in (0.0, *(float(x) * scale for x in levels)):
-        candidate = covariance + delta * np.eye(d)
-        try:
-            np.linalg.cholesky(candidate)
-        except np.linalg.LinAlgError:
-            continue
-        return candidate, delta
-    delta = float(levels[-1]) * scale + 1.0  # pathological (e.g. all-zero) Sigma: a unit floor
-    return covariance + delta * np.eye(d), delta
+    chol = jittered_cholesky(covariance[None], tuple(levels), scale)
+    if chol.failed[0]:  # pathological (e.g. all-zero) Sigma: a unit floor
+        delta = float(levels[-1]) * scale + 1.0
+        return covariance + delta * np.eye(d), delta
+    return chol.matrices[0], float(chol.levels[0]) * scale
 
 
 class CREPSLearner(Learner):

@@ -4,7 +4,7 @@
                    policy fitting step: fit the global non-parametric policy pi~(theta | c)
                    for episode j:       sample theta from pi~(theta | c_j)
 
-Spec algorithms.md Sec. 5.10. ``tell`` runs the weighting step (``npss.global_weights``, NP-REPS
+Spec algorithms.md Sec. 5.10. ``tell`` runs the weighting step (``npss.weighting.global_weighting``, NP-REPS
 with whitened Nystrom features) and the fitting step: mean-1 weights d = n p, the weighted mean
 and std of theta per dimension, Y = (Theta - theta_p) / s, ML-II of the GP hyperparameters on a
 deterministic weight-stratified subsample (warm-started, capped), then one full-n factorisation
@@ -22,11 +22,18 @@ from typing import Any, ClassVar
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from npss.global_weights import GlobalWeighting, GlobalWeightingConfig
-from npss.gp import WeightedGP, fit_gp, fit_hyperparameters, pack, subsample_indices, unpack
+from npss.fitting.gp import (
+    WeightedGP,
+    fit_gp,
+    fit_hyperparameters,
+    pack,
+    subsample_indices,
+    unpack,
+)
 from npss.learners.base import Learner, Timer
 from npss.preprocessing import standardise_contexts
 from npss.samples import Array, Samples
+from npss.weighting.global_weighting import GlobalWeighting, GlobalWeightingConfig
 
 FALLBACKS = ("none", "previous hyperparameters", "previous policy", "initial distribution")
 

@@ -8,7 +8,7 @@ Sec. 7, Sec. 8.1)::
                               Sample and execute parameters from pi_j(theta | c_j)
 
 The weighting call of the memory-based learner (Alg. 2) moves out of the query loop into ``tell``
-(``npss.global_weights.GlobalWeighting``, the eager learner's global dual); ``ask`` times the
+(``npss.weighting.global_weighting.GlobalWeighting``, the eager learner's global dual); ``ask`` times the
 fitting step (locality, the combination u, local linear Gaussian, CECER) and ``Learner.ask``
 samples theta* ~ N(mu, Sigma*) outside it. The paper does not say how the global weights d and the
 locality combine; the default (spec Sec. 7) is the Nadaraya-Watson conditional of the reweighted
@@ -24,25 +24,21 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from npss.global_weights import GlobalWeighting, GlobalWeightingConfig
-from npss.learners.base import Learner, Timer
-from npss.local_fit import (
+from npss.fitting.local_fit import (
     FIT_DIAGNOSTICS,
     LocalFitConfig,
-    MemoryArrays,
-    fit_diagnostics,
-    fit_queries,
-    prepare_memory,
 )
-from npss.locality import (
+from npss.learners.base import Timer
+from npss.learners.local import LocallyWeightedLearner
+from npss.samples import Array, Samples
+from npss.weighting.global_weighting import GlobalWeighting, GlobalWeightingConfig
+from npss.weighting.locality import (
     LOCALITY_DIAGNOSTICS,
     Locality,
     LocalityConfig,
     locality_diagnostics,
     reweight,
 )
-from npss.preprocessing import box_normalise
-from npss.samples import Array, Samples
 
 WEIGHTING_DIAGNOSTICS = ("kl_u_mean", "kl_u_max", "ess_u_min", "ess_u_median")
 
@@ -73,8 +69,8 @@ def weighting_diagnostics(r: dict[str, Array]) -> dict[str, float]:
     }
 
 
-class HybridLearner(Learner):
-    """Alg. 3: the global dual once per iteration, then per query a locally weighted linear
+class HybridLearner(LocallyWeightedLearner):
+    """Alg. 3: the global NP-REPS weights d in ``tell``; per query, the locally weighted linear
     Gaussian on u = normalise(q * d) with CECER."""
 
     name: ClassVar[str] = "hybrid"
@@ -83,39 +79,28 @@ class HybridLearner(Learner):
         GlobalWeighting.diagnostic_keys
         + LOCALITY_DIAGNOSTICS + WEIGHTING_DIAGNOSTICS + FIT_DIAGNOSTICS
     )
+    # Alg. 3 weights globally in tell; the locality and u = q d belong to the fit here.
+    weighting_phase: ClassVar[str] = "t_fitting"
 
     def __init__(self, task: Any, config: HybridConfig | None = None) -> None:
         super().__init__(task, config)
-        self.memory: MemoryArrays | None = None
         self.weighting = GlobalWeighting(
             self.config, task.context_low, task.context_high, task.param_dim
         )
         self.log_d: Array | None = None
 
-    def _tell(self, samples: Samples, timer: Timer) -> dict[str, float]:
-        self.memory = prepare_memory(samples, self.task.context_low, self.task.context_high)
+    def _weigh_globally(self, samples: Samples, timer: Timer) -> dict[str, float]:
         with timer("t_weighting"):
             d, diagnostics = self.weighting(samples.contexts, samples.returns)
         self.log_d = np.log(np.maximum(d, np.finfo(np.float64).tiny))
         return diagnostics
 
-    def _ask(
-        self, contexts: Array, rng: np.random.Generator, timer: Timer
-    ) -> tuple[Array, Array, dict[str, float]]:
-        cfg, memory = self.config, self.memory
-        if contexts.shape[0] == 0:
-            raise ValueError("hybrid learner: ask needs at least one context")
-        queries = box_normalise(contexts, self.task.context_low, self.task.context_high)
-        min_ess = cfg.min_ess_q_per_dim * self.task.param_dim
+    def _fit_weights(self, locality: Locality) -> tuple[Array, dict[str, Array]]:
+        weights, kl, ess = reweight(locality, self.log_d)
+        return weights, weighting_record(locality, kl, ess)
 
-        def weigh(locality: Locality) -> tuple[Array, dict[str, Array]]:
-            weights, kl, ess = reweight(locality, self.log_d)
-            return weights, weighting_record(locality, kl, ess)
-
-        # Alg. 3 weights globally in tell; the locality and u = q d belong to the fit here.
-        policies, records = fit_queries(memory, queries, cfg, min_ess, weigh, timer, "t_fitting")
-        diagnostics = weighting_diagnostics(records)
-        return policies.mean, policies.covariance, {**diagnostics, **fit_diagnostics(policies)}
+    def _weighting_diagnostics(self, records: dict[str, Array]) -> dict[str, float]:
+        return weighting_diagnostics(records)
 
     def state_dict(self) -> dict[str, Any]:
         """The global weighting's warm starts (eta, selected l_V and lambda_V, call counter)."""

@@ -21,29 +21,30 @@ phi = c^ - c-bar (``LocalDualConfig``).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
 
-from npss.learners.base import Learner, Timer
-from npss.local_dual import (
+from npss.fitting.local_fit import (
+    FIT_DIAGNOSTICS,
+    LocalFitConfig,
+    MemoryArrays,
+)
+from npss.learners.local import LocallyWeightedLearner
+from npss.samples import Array
+from npss.weighting.local_duals import (
     LocalDualConfig,
     LocalDualSolution,
     capped_epsilon,
     reference_solution,
     solve_local_duals,
 )
-from npss.local_fit import (
-    FIT_DIAGNOSTICS,
-    LocalFitConfig,
-    MemoryArrays,
-    fit_diagnostics,
-    fit_queries,
-    prepare_memory,
+from npss.weighting.locality import (
+    LOCALITY_DIAGNOSTICS,
+    Locality,
+    LocalityConfig,
+    locality_diagnostics,
 )
-from npss.locality import LOCALITY_DIAGNOSTICS, Locality, LocalityConfig, locality_diagnostics
-from npss.preprocessing import box_normalise
-from npss.samples import Array, Samples
 
 WEIGHTING_DIAGNOSTICS = (
     "eta_median", "eta_min", "kl_mean", "kl_max", "kl_error_max", "epsilon_min", "ess_p_min",
@@ -104,7 +105,7 @@ def weighting_diagnostics(r: dict[str, Array], degenerate: bool) -> dict[str, fl
     }
 
 
-class MemoryLearner(Learner):
+class MemoryLearner(LocallyWeightedLearner):
     """Alg. 2: per query, locality, local dual in (eta, nu), local linear Gaussian with CECER."""
 
     name: ClassVar[str] = "memory"
@@ -112,28 +113,11 @@ class MemoryLearner(Learner):
     diagnostic_keys: ClassVar[tuple[str, ...]] = (
         LOCALITY_DIAGNOSTICS + WEIGHTING_DIAGNOSTICS + FIT_DIAGNOSTICS
     )
+    weighting_phase: ClassVar[str] = "t_weighting"
 
-    def __init__(self, task: Any, config: MemoryConfig | None = None) -> None:
-        super().__init__(task, config)
-        self.memory: MemoryArrays | None = None
+    def _fit_weights(self, locality: Locality) -> tuple[Array, dict[str, Array]]:
+        dual = local_weights(self.memory, locality, self.config)
+        return dual.weights, weighting_record(locality, dual)
 
-    def _tell(self, samples: Samples, timer: Timer) -> dict[str, float]:
-        self.memory = prepare_memory(samples, self.task.context_low, self.task.context_high)
-        return {}
-
-    def _ask(
-        self, contexts: Array, rng: np.random.Generator, timer: Timer
-    ) -> tuple[Array, Array, dict[str, float]]:
-        cfg, memory = self.config, self.memory
-        if contexts.shape[0] == 0:
-            raise ValueError("memory learner: ask needs at least one context")
-        queries = box_normalise(contexts, self.task.context_low, self.task.context_high)
-        min_ess = cfg.min_ess_q_per_dim * self.task.param_dim
-
-        def weigh(locality: Locality) -> tuple[Array, dict[str, Array]]:
-            dual = local_weights(memory, locality, cfg)
-            return dual.weights, weighting_record(locality, dual)
-
-        policies, records = fit_queries(memory, queries, cfg, min_ess, weigh, timer, "t_weighting")
-        diagnostics = weighting_diagnostics(records, memory.degenerate)
-        return policies.mean, policies.covariance, {**diagnostics, **fit_diagnostics(policies)}
+    def _weighting_diagnostics(self, records: dict[str, Array]) -> dict[str, float]:
+        return weighting_diagnostics(records, self.memory.degenerate)

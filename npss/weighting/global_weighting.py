@@ -38,7 +38,7 @@ from npss.preprocessing import (
     standardise_contexts,
     standardise_returns,
 )
-from npss.reps import DualSolution, solve_dual
+from npss.weighting.dual import DualSolution, solve_dual
 from npss.samples import Array
 
 FEATURES = ("nystrom", "linear", "quadratic")

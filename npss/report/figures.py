@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from npss.report import curve, ordered_labels
+from npss.report.summary import curve, ordered_labels
 
 #: y-axis label per task (returns are sums of per-step rewards; their unit is the task's).
 RETURN_LABELS = {

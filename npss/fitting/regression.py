@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from npss.numerics import pack, packed_indices, unpack
 from npss.samples import Array
 
 #: Default (not from the paper), spec Sec. 10 "S PSD check": relative tolerance on lambda_min(S).
@@ -63,27 +64,10 @@ class LinearGaussianFit:
     recomputed: np.ndarray
 
 
-def packed_indices(dim: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Upper-triangle (rows, cols) of a dim x dim matrix and the (dim, dim) map from a full index
-    pair to its position in the packed vector of length dim (dim + 1) / 2."""
-    rows, cols = np.triu_indices(dim)
-    position = np.empty((dim, dim), dtype=np.intp)
-    position[rows, cols] = np.arange(rows.size)
-    position[cols, rows] = np.arange(rows.size)
-    return rows, cols, position
 
 
-def pack(matrices: Array) -> Array:
-    """Upper triangles of symmetric matrices (m, d, d) -> (m, d (d + 1) / 2)."""
-    m, d, _ = matrices.shape
-    rows, cols, _ = packed_indices(d)
-    return np.take(matrices.reshape(m, d * d), rows * d + cols, axis=1)  # take: ~5x faster here
 
 
-def unpack(packed: Array, dim: int) -> Array:
-    """Symmetric matrices (m, dim, dim) from their packed upper triangles (m, P)."""
-    position = packed_indices(dim)[2]
-    return np.take(packed, position.ravel(), axis=1).reshape(packed.shape[0], dim, dim)
 
 
 def prepare_design(inputs: Array, targets: Array) -> Design:

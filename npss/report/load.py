@@ -32,7 +32,7 @@ from typing import Any
 import pandas as pd
 import yaml
 
-from npss.runlog import CSV_NAME, MCAP_NAME, read_iterations, read_mcap
+from npss.experiment.runlog import CSV_NAME, MCAP_NAME, read_iterations, read_mcap
 
 CONFIG_NAME = "config.yaml"
 #: Columns every iterations log must have.
@@ -174,7 +174,7 @@ def _canonical(value: Any) -> str:
 def check_comparable(runs: Iterable[Run]) -> None:
     """ReportError unless the runs of each task agree on every key of COMPARED that they set.
 
-    ``npss-run`` writes every option to config.yaml, :func:`npss.runner.run` only the overrides
+    ``npss-run`` writes every option to config.yaml, :func:`npss.experiment.runner.run` only the overrides
     of a hand-made RunConfig; a key one run lacks is taken to be at its default, which cannot be
     checked without importing the task (the report reads the logs only)."""
     known: dict[tuple[str, str, str], tuple[str, Path]] = {}

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from npss.numerics import flush_tiny
 from npss.samples import Array
 
 
@@ -129,16 +130,7 @@ def adaptive_locality(
 
 #: Default (not from the paper): rows of q * d summing below this are redone in the log domain.
 UNDERFLOW = 1e-250
-#: Weights below this (relative to a row sum of 1) are set to 0: they change no moment, and
-#: subnormal numbers slow every later matrix product down by 5-10x (measured: late in the hole
-#: task, eta ~ 1e-4 put 275k subnormal weights into u and the hybrid's ask took 1.2 s, not 0.2 s).
-TINY_WEIGHT = 1e-300
 
-
-def flush_tiny(weights: Array, floor: float = TINY_WEIGHT) -> Array:
-    """Set entries of ``weights`` below ``floor`` (and so every subnormal) to 0, in place."""
-    weights[weights < floor] = 0.0
-    return weights
 
 
 def reweight(locality: Locality, log_d: Array) -> tuple[Array, Array, Array]:

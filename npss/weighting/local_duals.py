@@ -23,8 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from npss.locality import flush_tiny
-from npss.regression import packed_indices
+from npss.numerics import flush_tiny, packed_indices
 from npss.samples import Array
 
 

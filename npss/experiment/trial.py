@@ -24,11 +24,11 @@ from typing import Any
 
 import numpy as np
 
-from npss.config import RunConfig
-from npss.learners import make_learner
+from npss.experiment.config import RunConfig
+from npss.registry import make_learner, make_task
 from npss.learners.base import TIME_KEYS
 from npss.samples import Samples
-from npss.tasks import Episodes, Task, make_task
+from npss.tasks.base import Episodes, Task
 
 STREAMS = ("contexts", "exploration", "environment")
 BASE_COLUMNS = [

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from npss.report import DETAILS, FINAL_FRACTION
+from npss.report.summary import DETAILS, FINAL_FRACTION
 
 TITLE = "npss report"
 

@@ -38,6 +38,7 @@ from scipy.optimize import minimize
 from scipy.linalg import solve_triangular
 
 from npss.kernels import NystromMap, nystrom, rbf, strided_landmarks
+from npss.numerics import jittered_cholesky
 from npss.samples import Array
 
 LOG_2PI = float(np.log(2.0 * np.pi))
@@ -55,27 +56,18 @@ def pack(lengthscales: Array, signal_std: float, noise_std: float) -> Array:
 
 
 def cholesky_with_jitter(
-    kernel: Array,
-    noise: Array,
-    signal_var: float,
-    jitter_levels: tuple[float, ...],
-    overwrite: bool = False,
+    kernel: Array, noise: Array, signal_var: float, jitter_levels: tuple[float, ...]
 ) -> tuple[Array | None, float]:
-    """Lower Cholesky factor of kernel + diag(noise) + j signal_var I for the first j of
-    ``jitter_levels`` that factorises (spec 5.8), and that j; (None, nan) if none does.
-    The strict upper triangle of the factor is not cleaned (never read). ``overwrite`` lets the
-    factorisation use the (symmetric, C-ordered) kernel's memory instead of a copy."""
-    diagonal = np.diagonal(kernel).copy()
-    work = kernel.T if overwrite else kernel.copy().T  # Fortran order: LAPACK works in place
-    for level in jitter_levels:
-        work[np.diag_indices_from(work)] = diagonal + noise + level * signal_var
-        factor, info = lapack.dpotrf(work, lower=1, clean=0, overwrite_a=1)
-        if info == 0 and np.all(np.isfinite(np.diagonal(factor))):
-            return factor, float(level)
-        # dpotrf only wrote the lower triangle: restore it from the untouched upper one
-        upper = np.triu(work, 1)
-        work[...] = upper + upper.T
-    return None, float("nan")
+    """Lower Cholesky factor of K_y = kernel + diag(noise) + j signal_var I for the first j of
+    ``jitter_levels`` that factorises (the jitter policy, docs/algorithms.md), and that j;
+    (None, nan) if none does. A leading 0 in ``jitter_levels`` means "try without jitter first"
+    (which :func:`npss.numerics.jittered_cholesky` always does)."""
+    k_y = kernel + np.diag(noise)
+    levels = tuple(float(j) for j in jitter_levels if float(j) > 0)
+    chol = jittered_cholesky(k_y[None], levels, float(signal_var))
+    if chol.failed[0]:
+        return None, float("nan")
+    return chol.factors[0], float(chol.levels[0])
 
 
 def cho_solve_lower(factor: Array, rhs: Array) -> Array:
@@ -245,8 +237,7 @@ def fit_gp(
     ell, s_f, s_n = unpack(xi)
     scaled = np.asarray(inputs, dtype=np.float64) / ell
     k_f = rbf(scaled, scaled, 1.0, s_f**2)
-    factor, jitter = cholesky_with_jitter(k_f, s_n**2 / weights, s_f**2, jitter_levels,
-                                          overwrite=True)
+    factor, jitter = cholesky_with_jitter(k_f, s_n**2 / weights, s_f**2, jitter_levels)
     if factor is None:
         return None
     alpha = cho_solve_lower(factor, targets)

@@ -25,10 +25,10 @@ from typing import Any
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from npss.cecer import BISECTION_STEPS, cecer
-from npss.locality import Locality, adaptive_locality
+from npss.fitting.cecer import BISECTION_STEPS, cecer
+from npss.weighting.locality import Locality, adaptive_locality
 from npss.preprocessing import box_normalise, linear_features, standardise_returns
-from npss.regression import (
+from npss.fitting.regression import (
     PSD_TOLERANCE,
     Design,
     pack,
@@ -37,6 +37,7 @@ from npss.regression import (
     unpack,
     weighted_moments,
 )
+from npss.numerics import jittered_cholesky
 from npss.samples import Array, Samples
 
 
@@ -142,31 +143,14 @@ def query_chunks(count: int, size: int) -> list[slice]:
     return [slice(start, min(start + size, count)) for start in range(0, count, size)]
 
 
-def safe_cholesky(cov: Array, jitter_scale: float, tries: int = 8) -> tuple[Array, Array, Array]:
-    """Lower Cholesky factors of cov (m, D, D); a failing row gets jitter delta I, delta =
+def old_cholesky(cov: Array, jitter_scale: float, tries: int = 8) -> tuple[Array, Array, Array]:
+    """Lower Cholesky factors of Sigma_old (m, D, D); a failing row gets jitter delta I, delta =
     jitter_scale tr / D, growing x100 per retry. Returns (chol, covariance used, jittered (m,))."""
-    try:
-        return np.linalg.cholesky(cov), cov, np.zeros(cov.shape[0], dtype=bool)
-    except np.linalg.LinAlgError:
-        pass
-    cov, chol = cov.copy(), np.empty_like(cov)
-    jittered = np.zeros(cov.shape[0], dtype=bool)
-    dim = cov.shape[1]
-    for j in range(cov.shape[0]):  # rare path: only after the batched factorisation failed
-        delta = jitter_scale * max(float(np.trace(cov[j])) / dim, np.finfo(float).tiny)
-        for attempt in range(tries + 1):
-            try:
-                chol[j] = np.linalg.cholesky(cov[j])
-                break
-            except np.linalg.LinAlgError:
-                if attempt == tries:
-                    raise ValueError(
-                        f"covariance of query {j} is not positive definite even with jitter"
-                    ) from None
-                cov[j] = cov[j] + delta * np.eye(dim)
-                jittered[j] = True
-                delta *= 100.0
-    return chol, cov, jittered
+    chol = jittered_cholesky(cov, tuple(jitter_scale * 100.0**k for k in range(tries + 1)))
+    if chol.failed.any():
+        j = int(np.flatnonzero(chol.failed)[0])
+        raise ValueError(f"covariance of query {j} is not positive definite even with jitter")
+    return chol.factors, chol.matrices, chol.levels > 0
 
 
 def slope_ridge(gram: Array, offsets: Array, ridge_scale: float) -> Array:
@@ -200,7 +184,7 @@ def _fit_local(
     mean = np.einsum("mk,mkd->md", x_star, fit.beta)
     dim = mean.shape[1]
     old_cov = unpack(q @ memory.packed_covariances, dim)
-    old_chol, old_cov, old_jittered = safe_cholesky(old_cov, config.jitter_scale)
+    old_chol, old_cov, old_jittered = old_cholesky(old_cov, config.jitter_scale)
     result = cecer(fit.covariance, old_cov, config.gamma_per_dim * dim, old_chol,
                    config.cecer_bisection_steps)
     return LocalPolicies(

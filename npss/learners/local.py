@@ -1,0 +1,68 @@
+"""The shared base of the two locally weighted learners, memory-based (paper Alg. 2) and hybrid
+(Alg. 3); docs/algorithms.md, sections 6, 7 and 8.1.
+
+Both answer every query context c* the same way: the adaptive locality q over the memory, fit
+weights P, a locally weighted linear Gaussian with CECER (:mod:`npss.fitting.local_fit`). They
+differ only where the paper says they differ:
+
+| learner | fit weights P per query                     | where the weights are computed        |
+|---------|---------------------------------------------|---------------------------------------|
+| memory  | a local REPS dual per query (p)             | in ``ask`` (timed as ``t_weighting``) |
+| hybrid  | u = q d / sum q d with one global dual's d  | d in ``tell``, u in ``ask`` (``t_fitting``) |
+
+A subclass sets ``weighting_phase`` and implements ``_fit_weights`` and
+``_weighting_diagnostics``; the hybrid learner also overrides ``_weigh_globally``.
+"""
+
+from __future__ import annotations
+
+from abc import abstractmethod
+from typing import Any, ClassVar
+
+import numpy as np
+
+from npss.fitting.local_fit import MemoryArrays, fit_diagnostics, fit_queries, prepare_memory
+from npss.learners.base import Learner, Timer
+from npss.preprocessing import box_normalise
+from npss.samples import Array, Samples
+from npss.weighting.locality import Locality
+
+
+class LocallyWeightedLearner(Learner):
+    """``tell`` keeps the memory's query-independent arrays (and, for hybrid, the global
+    weights); ``ask`` runs the per-query loop of :func:`npss.fitting.local_fit.fit_queries`."""
+
+    #: The timer phase of the per-query fit weights: "t_weighting" or "t_fitting".
+    weighting_phase: ClassVar[str]
+
+    def __init__(self, task: Any, config: Any = None) -> None:
+        super().__init__(task, config)
+        self.memory: MemoryArrays | None = None
+
+    def _tell(self, samples: Samples, timer: Timer) -> dict[str, float]:
+        self.memory = prepare_memory(samples, self.task.context_low, self.task.context_high)
+        return self._weigh_globally(samples, timer)
+
+    def _weigh_globally(self, samples: Samples, timer: Timer) -> dict[str, float]:
+        """The once-per-iteration weighting step (none for the memory-based learner)."""
+        return {}
+
+    @abstractmethod
+    def _fit_weights(self, locality: Locality) -> tuple[Array, dict[str, Array]]:
+        """Fit weights P (m, n) for the queries of ``locality`` and their per-query records."""
+
+    @abstractmethod
+    def _weighting_diagnostics(self, records: dict[str, Array]) -> dict[str, float]:
+        """Summaries over all queries of the records of ``_fit_weights``."""
+
+    def _ask(
+        self, contexts: Array, rng: np.random.Generator, timer: Timer
+    ) -> tuple[Array, Array, dict[str, float]]:
+        if contexts.shape[0] == 0:
+            raise ValueError(f"{self.name} learner: ask needs at least one context")
+        queries = box_normalise(contexts, self.task.context_low, self.task.context_high)
+        min_ess = self.config.min_ess_q_per_dim * self.task.param_dim
+        policies, records = fit_queries(self.memory, queries, self.config, min_ess,
+                                        self._fit_weights, timer, self.weighting_phase)
+        diagnostics = self._weighting_diagnostics(records)
+        return policies.mean, policies.covariance, {**diagnostics, **fit_diagnostics(policies)}

@@ -1,0 +1,120 @@
+"""Small numerical building blocks shared by the weighting and fitting steps: the one jittered
+Cholesky factorisation, packed symmetric matrices, and the flushing of negligible weights.
+
+Every function is pure (it never modifies its inputs unless it says "in place"), works on float64
+arrays, and is batched over a leading axis where that makes sense.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class JitteredCholesky:
+    """Lower Cholesky factors (m, d, d) of the matrices actually factorised (m, d, d), the relative
+    jitter level used per matrix (m,): 0 where none was needed, NaN where every level failed (that
+    factor is then all zeros and ``matrices`` holds the input unchanged)."""
+
+    factors: Array
+    matrices: Array
+    levels: Array
+
+    @property
+    def failed(self) -> NDArray[np.bool_]:
+        return np.isnan(self.levels)
+
+
+def _cholesky_rows(matrices: Array) -> tuple[Array, NDArray[np.bool_]]:
+    """Cholesky factors of a stack and which ones succeeded (the failed ones are zeros)."""
+    try:
+        factors = np.linalg.cholesky(matrices)
+        ok = np.all(np.isfinite(np.diagonal(factors, axis1=1, axis2=2)), axis=1)
+        return np.where(ok[:, None, None], factors, 0.0), ok
+    except np.linalg.LinAlgError:
+        pass
+    factors = np.zeros_like(matrices)
+    ok = np.ones(len(matrices), dtype=bool)
+    for i, matrix in enumerate(matrices):  # only reached when some matrix is not PD
+        try:
+            factors[i] = np.linalg.cholesky(matrix)
+        except np.linalg.LinAlgError:
+            ok[i] = False
+    return factors, ok
+
+
+def jittered_cholesky(
+    matrices: Array, levels: tuple[float, ...], scale: Array | float | None = None
+) -> JitteredCholesky:
+    """Cholesky factors of symmetric matrices (m, d, d), adding jitter only where needed.
+
+    Each matrix is factorised as it is; one that is not numerically positive definite is retried
+    as ``matrix + level * scale * I`` for each of ``levels`` in turn (relative jitters, increasing),
+    and the first that factorises is kept. ``scale`` (scalar or (m,)) sets the unit of the
+    jitter; by default tr(matrix) / d, floored at the smallest positive float, so that the
+    jitter is relative to the matrix's own size. The inputs are not modified.
+    """
+    matrices = np.asarray(matrices, dtype=np.float64)
+    if matrices.ndim != 3 or matrices.shape[1] != matrices.shape[2]:
+        raise ValueError(f"jittered_cholesky needs a (m, d, d) stack, got {matrices.shape}")
+    m, d, _ = matrices.shape
+    if scale is None:
+        scale = np.trace(matrices, axis1=1, axis2=2) / d
+    scale = np.broadcast_to(np.asarray(scale, dtype=np.float64), (m,))
+    scale = np.where(np.isfinite(scale) & (scale > 0), scale, np.finfo(np.float64).tiny)
+    factors, ok = _cholesky_rows(matrices)
+    used = matrices
+    chosen = np.where(ok, 0.0, np.nan)
+    for level in levels:
+        rows = np.flatnonzero(~ok)
+        if rows.size == 0:
+            break
+        if used is matrices:
+            used = matrices.copy()
+        trial = matrices[rows] + (float(level) * scale[rows])[:, None, None] * np.eye(d)
+        chol, fine = _cholesky_rows(trial)
+        done = rows[fine]
+        factors[done], used[done], chosen[done] = chol[fine], trial[fine], float(level)
+        ok[done] = True
+    return JitteredCholesky(factors, used, chosen)
+
+
+def packed_indices(dim: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Upper-triangle (rows, cols) of a dim x dim matrix and the (dim, dim) map from a full index
+    pair to its position in the packed vector of length dim (dim + 1) / 2."""
+    rows, cols = np.triu_indices(dim)
+    position = np.empty((dim, dim), dtype=np.intp)
+    position[rows, cols] = np.arange(rows.size)
+    position[cols, rows] = np.arange(rows.size)
+    return rows, cols, position
+
+
+def pack(matrices: Array) -> Array:
+    """Upper triangles of symmetric matrices (m, d, d) -> (m, d (d + 1) / 2)."""
+    m, d, _ = matrices.shape
+    rows, cols, _ = packed_indices(d)
+    return np.take(matrices.reshape(m, d * d), rows * d + cols, axis=1)  # take: ~5x faster here
+
+
+def unpack(packed: Array, dim: int) -> Array:
+    """Symmetric matrices (m, dim, dim) from their packed upper triangles (m, P)."""
+    position = packed_indices(dim)[2]
+    return np.take(packed, position.ravel(), axis=1).reshape(packed.shape[0], dim, dim)
+
+
+#: Weights below this (relative to a row sum of 1) are set to 0: they change no moment, and
+#: subnormal numbers slow every later matrix product down by 5-10x (measured: late in the hole
+#: task, eta ~ 1e-4 put 275k subnormal weights into the hybrid's weights and its ask took 1.2 s,
+#: not 0.2 s).
+TINY_WEIGHT = 1e-300
+
+
+def flush_tiny(weights: Array, floor: float = TINY_WEIGHT) -> Array:
+    """Set entries of ``weights`` below ``floor`` (and so every subnormal) to 0, in place."""
+    weights[weights < floor] = 0.0
+    return weights
