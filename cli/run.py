@@ -9,7 +9,6 @@ whose folder already holds a run and skips finished ones.
 
 from __future__ import annotations
 
-import itertools
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -146,7 +145,9 @@ def _resume(run_dir: Path, overrides: list[str]) -> None:
 
 
 def _expand(overrides: list[str], multirun: bool) -> list[list[str]]:
-    """Every job's override list: the cartesian product of the sweep overrides."""
+    """Every job's override list, expanded by Hydra's own sweeper machinery (the cartesian
+    product of the sweep overrides, in Hydra's order)."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.override_parser.overrides_parser import OverridesParser
     from hydra.errors import HydraException
 
@@ -154,16 +155,10 @@ def _expand(overrides: list[str], multirun: bool) -> list[list[str]]:
         parsed = OverridesParser.create().parse_overrides(overrides)
     except HydraException as error:
         raise ConfigError(_first_line(str(error))) from None
-    choices = []
-    for override in parsed:
-        if override.is_sweep_override():
-            if not multirun:
-                raise ConfigError(f"{override.input_line}: a sweep needs -m (--multirun)")
-            key = override.get_key_element()
-            choices.append([f"{key}={v}" for v in override.sweep_string_iterator()])
-        else:
-            choices.append([override.input_line])
-    return [list(job) for job in itertools.product(*choices)]
+    sweeps = [o for o in parsed if o.is_sweep_override()]
+    if sweeps and not multirun:
+        raise ConfigError(f"{sweeps[0].input_line}: a sweep needs -m (--multirun)")
+    return [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
 
 
 def compose_run_config(overrides: list[str]) -> Any:
@@ -194,22 +189,23 @@ def _first_line(text: str) -> str:
 
 
 def _describe(error: BaseException) -> str:
-    """One line for a Hydra/OmegaConf composition error."""
-    cause = error.__cause__ or error
-    text = str(cause)
-    lines = [line.strip() for line in text.strip().splitlines() if line.strip()]
-    if "Could not find" in text and "Available options" in text:
-        start = next(i for i, line in enumerate(lines) if line.startswith("Available options"))
-        end = next((i for i, line in enumerate(lines) if line.startswith("Config search path")),
-                   len(lines))
-        what = lines[0].split(": ", 1)[-1]
-        return f"{what}; available: {', '.join(lines[start + 1:end])}"
-    key = next((line.split(":", 1)[1].strip() for line in lines if line.startswith("full_key:")),
-               None)
-    message = lines[0] if lines else type(cause).__name__
-    if "not in" in message and "Key '" in message:
-        message += " (check the spelling; see npss-run --cfg job for the keys)"
-    return f"{key}: {message}" if key else message
+    """One line for a Hydra/OmegaConf composition error, from the exception's type and fields."""
+    from hydra.errors import ConfigCompositionException, MissingConfigException
+    from omegaconf.errors import ConfigAttributeError, ConfigKeyError, OmegaConfBaseException
+
+    if isinstance(error, MissingConfigException) and error.options:
+        group, _, name = (error.missing_cfg_file or "").rpartition("/")
+        return (f"{group}={name}: no such {group or 'config'}; available: "
+                f"{', '.join(sorted(error.options))}")
+    cause = error
+    if isinstance(error, ConfigCompositionException) and error.__cause__ is not None:
+        cause = error.__cause__
+    if isinstance(cause, OmegaConfBaseException):
+        message = _first_line(cause.msg or type(cause).__name__)
+        if isinstance(cause, ConfigKeyError | ConfigAttributeError):
+            message += " (check the spelling; npss-run --cfg job lists every key)"
+        return f"{cause.full_key}: {message}" if cause.full_key else message
+    return _first_line(str(error)) or type(error).__name__
 
 
 if __name__ == "__main__":

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -11,16 +10,16 @@ import pytest
 from npss.experiment.config import RunConfig, Schedule
 from npss.learners import LEARNERS
 
+#: Reference data of independent implementations, with provenance: tests/data/README.md.
+DATA = Path(__file__).resolve().parent / "data"
+
+
 def golden_path(name: str) -> Path:
-    """A reference file of shared/golden/: $NPSS_GOLDEN, else shared/ beside the repository
-    (where CI puts it), else /work/shared. A missing file fails the test: never skipped."""
-    candidates = [Path(os.environ["NPSS_GOLDEN"])] if "NPSS_GOLDEN" in os.environ else []
-    candidates += [Path(__file__).resolve().parents[2] / "shared" / "golden",
-                   Path("/work/shared/golden")]
-    for folder in candidates:
-        if (folder / name).exists():
-            return folder / name
-    raise FileNotFoundError(f"golden file {name} not found in {[str(c) for c in candidates]}")
+    """A reference file of tests/data/; a missing file fails the test, it is never skipped."""
+    path = DATA / name
+    if not path.is_file():
+        raise FileNotFoundError(f"reference file {path} is missing from the repository")
+    return path
 
 
 TINY = Schedule(initial=30, per_iteration=10, keep=30, iterations=3, eval_contexts=5)

@@ -10,16 +10,15 @@ import json
 import math
 import time
 
+import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import golden_path
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from conftest import golden_path
 from npss.tasks import make_task
-from npss.tasks.cartpole import CartPole, CartPoleConfig, euler_step, episode_physics, push_right
-
-gym = pytest.importorskip("gymnasium")
+from npss.tasks.cartpole import CartPole, CartPoleConfig, episode_physics, euler_step, push_right
 
 GOLDEN = golden_path("cartpole.json")
 BALANCING = np.array([0.5, 1.0, 10.0, 2.0])

@@ -47,9 +47,9 @@ def test_choosing_a_task_selects_its_paper_schedule() -> None:
 @pytest.mark.parametrize(
     ("overrides", "expected"),
     [
-        (["learner=foo"], "learner/foo"),
-        (["task=nope"], "task/nope"),
-        (["schedule=nope"], "schedule/nope"),
+        (["learner=foo"], "learner=foo"),
+        (["task=nope"], "task=nope"),
+        (["schedule=nope"], "schedule=nope"),
         (["trials=abc"], "trials"),
         (["trials=0"], "trials"),
         (["seed=-1"], "seed"),
@@ -111,10 +111,30 @@ def test_cli_multirun_gives_one_folder_per_job(tmp_path: Path) -> None:
 
 
 def test_cli_multirun_with_the_joblib_launcher(tmp_path: Path) -> None:
-    pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
+    import hydra_plugins.hydra_joblib_launcher  # noqa: F401 - in the test extra: must import
+
     result = npss_run("-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2",
                       "learner=memory,creps", "task=quadratic", "schedule=smoke", "trials=1",
                       cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     jobs = list((tmp_path / "results" / "sweeps").glob("*/*/*/iterations.csv"))
     assert len(jobs) == 2
+
+
+def test_help_describes_npss_not_hydra(tmp_path: Path) -> None:
+    result = npss_run("--help", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith("npss-run: one experiment")
+    assert "powered by Hydra" not in result.stdout
+    for text in ("learner: creps, eager, hybrid, memory", "resume=<run folder>", "Examples:"):
+        assert text in result.stdout
+
+
+def test_sweep_expansion_is_hydras_own() -> None:
+    from npss.cli.run import ConfigError, _expand
+
+    jobs = _expand(["learner=eager,memory", "seed=1,2", "task=hole"], multirun=True)
+    assert jobs == [["learner=eager", "seed=1", "task=hole"], ["learner=eager", "seed=2", "task=hole"],
+                    ["learner=memory", "seed=1", "task=hole"], ["learner=memory", "seed=2", "task=hole"]]
+    with pytest.raises(ConfigError, match="needs -m"):
+        _expand(["learner=eager,memory"], multirun=False)

@@ -9,8 +9,8 @@ import pytest
 import npss
 from npss.learners.creps import CREPSConfig, positive_definite
 from npss.preprocessing import box_normalise, quadratic_features, standardise_returns
-from npss.weighting.dual import solve_dual
 from npss.samples import Samples
+from npss.weighting.dual import solve_dual
 
 
 def make(rng, n=200, **overrides):

@@ -10,11 +10,11 @@ from sklearn.gaussian_process.kernels import RBF, ConstantKernel
 
 import npss
 import npss.learners.eager as eager_module
-from npss.weighting.global_weighting import GlobalWeighting
 from npss.fitting.gp import unpack
 from npss.learners.eager import EagerConfig, EagerLearner
 from npss.preprocessing import standardise_contexts
 from npss.samples import Samples
+from npss.weighting.global_weighting import GlobalWeighting
 
 SMALL = {"gp_subsample": 60, "gp_variance_landmarks": 40, "cv_every": 0}
 

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from scipy.special import logsumexp
 
-from npss.weighting.global_weighting import GlobalWeighting, GlobalWeightingConfig, heldout_dual
 from npss.kernels import strided_landmarks
 from npss.preprocessing import box_normalise, linear_features, standardise_returns
 from npss.weighting.dual import solve_dual
+from npss.weighting.global_weighting import GlobalWeighting, GlobalWeightingConfig, heldout_dual
 
 LOW, HIGH = np.array([0.0, -1.0, 2.0]), np.array([1.0, 1.0, 5.0])
 

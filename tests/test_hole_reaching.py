@@ -11,9 +11,9 @@ import json
 
 import numpy as np
 import pytest
-from conftest import golden_path
 
 import npss
+from conftest import golden_path
 from npss.tasks.hole_reaching import HoleReaching, HoleReachingConfig
 
 GOLDEN = json.loads(golden_path("hole_reaching.json").read_text())["rows"]

@@ -11,9 +11,9 @@ from scipy.optimize import minimize
 from scipy.special import logsumexp
 
 import npss
+from npss.preprocessing import linear_features, standardise_returns
 from npss.weighting.local_duals import LocalDualConfig, capped_epsilon, solve_local_duals
 from npss.weighting.locality import LocalityConfig, adaptive_locality
-from npss.preprocessing import linear_features, standardise_returns
 
 
 def scipy_dual(x: np.ndarray, q: np.ndarray, returns: np.ndarray, phi: np.ndarray, eps: float):

@@ -20,11 +20,12 @@ from mcap.reader import NonSeekingReader
 
 from npss.cli.report import main
 from npss.experiment.config import RunConfig, Schedule
-from npss.learners import learner_class
-from npss.report import learner_styles, rollouts_to_fraction, summarize
-from npss.report.load import (ReportError, Run, check_comparable, load_runs, read_run,
-                              variant_labels)
 from npss.experiment.runner import run
+from npss.registry import learner_class
+from npss.report import figures as report_figures
+from npss.report import learner_styles, rollouts_to_fraction, summarize
+from npss.report.load import ReportError, Run, check_comparable, load_runs, read_run, variant_labels
+from npss.report.load import load_runs as _load_runs
 
 TINY = Schedule(initial=30, per_iteration=10, keep=30, iterations=3, eval_contexts=5)
 PHASES = ("t_weighting", "t_fitting", "t_sampling", "t_rollout", "t_tell", "t_ask", "t_eval",
@@ -32,16 +33,9 @@ PHASES = ("t_weighting", "t_fitting", "t_sampling", "t_rollout", "t_tell", "t_as
 FIGURES = ("returns", "selection_time", "total_time", "query_time")
 
 
-def _available(name: str) -> bool:
-    try:
-        learner_class(name)
-    except ImportError:
-        return False
-    return True
-
-
-LEARNERS = [name for name in ("eager", "memory", "hybrid", "creps") if _available(name)]
-FAST = next(name for name in ("memory", "creps", *LEARNERS) if name in LEARNERS)
+#: Every built-in learner: a learner that fails to import fails these tests, it is not dropped.
+LEARNERS = ["eager", "memory", "hybrid", "creps"]
+FAST = "memory"
 
 
 def tiny_run(out: Path, learner: str, task: str = "quadratic", **changes: object) -> Path:
@@ -110,6 +104,43 @@ def test_figures_are_valid_png_and_pdf(report: Path) -> None:
         assert image.std() > 0  # not a blank canvas
         pdf = (report / f"{name}.pdf").read_bytes()
         assert pdf.startswith(b"%PDF") and pdf.rstrip().endswith(b"%%EOF")
+
+
+def _drawn(ax) -> dict[str, np.ndarray]:
+    """label -> y data of every curve drawn on ``ax`` (legend label without the trial count)."""
+    return {line.get_label().split(" (")[0]: np.asarray(line.get_ydata(), dtype=float)
+            for line in ax.get_lines()}
+
+
+def test_every_panel_draws_every_learner_with_the_logged_numbers(sweep: Path) -> None:
+    df, _ = _load_runs([sweep])
+    styles = learner_styles(df)
+    trials = dict.fromkeys(styles, 2)
+    figures = {
+        "returns": report_figures.returns_figure(df, "quadratic", 2.0, 0, styles, trials),
+        "time": report_figures.time_figure(df, "quadratic", ("t_weighting", "t_fitting"), "t",
+                                           2.0, 0, styles, trials),
+        "details": report_figures.details_figure(df, "quadratic", 2.0, 0, styles, trials),
+    }
+    try:
+        left, right = figures["returns"].axes
+        for ax, column in ((left, "mean_return"), (right, "eval_return")):
+            drawn = _drawn(ax)
+            assert sorted(drawn) == sorted(LEARNERS)
+            for learner, y in drawn.items():
+                expected = df[df.learner == learner].groupby("iteration")[column].mean()
+                np.testing.assert_allclose(y, expected.to_numpy(), rtol=1e-12)
+            assert len(ax.collections) == len(LEARNERS)  # one band per learner
+        drawn = _drawn(figures["time"].axes[0])
+        assert sorted(drawn) == sorted(LEARNERS)
+        assert all(len(y) == TINY.iterations and np.all(np.isfinite(y)) for y in drawn.values())
+        distance_panel = figures["details"].axes[2]  # the quadratic task logs a distance
+        assert sorted(_drawn(distance_panel)) == sorted(LEARNERS)
+    finally:
+        import matplotlib.pyplot as plt
+
+        for fig in figures.values():
+            plt.close(fig)
 
 
 def test_summary_equals_pandas_on_the_csvs(sweep: Path, report: Path) -> None:

@@ -12,7 +12,13 @@ from scipy.optimize import check_grad
 from scipy.special import logsumexp
 from scipy.stats import entropy
 
-from npss.weighting.dual import effective_sample_size, kl_divergence, reps_dual, reps_weights, solve_dual
+from npss.weighting.dual import (
+    effective_sample_size,
+    kl_divergence,
+    reps_dual,
+    reps_weights,
+    solve_dual,
+)
 
 
 def problem(rng: np.random.Generator, n: int = 60, k: int = 3, local: bool = False):

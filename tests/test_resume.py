@@ -13,11 +13,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-import plugins  # noqa: F401 - registers the test-only tasks
 import pytest
-from conftest import tiny_config
 from test_runner import results, slow_config, start, wait_for_rows
 
+import plugins  # noqa: F401 - registers the test-only tasks
+from conftest import tiny_config
 from npss.experiment.config import RunConfig
 from npss.experiment.runlog import read_mcap
 from npss.experiment.runner import RunError, resume, run

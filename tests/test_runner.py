@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import plugins  # noqa: F401 - registers the test-only tasks
 import pytest
-from conftest import tiny_config
 
+import plugins  # noqa: F401 - registers the test-only tasks
+from conftest import tiny_config
 from npss.experiment.config import Schedule
 from npss.experiment.runlog import read_iterations, read_mcap
 from npss.experiment.runner import RunError, run
@@ -147,3 +147,25 @@ def test_sigkill_leaves_readable_logs(tmp_path: Path) -> None:
         row = by_key.get((message["trial"], message["iteration"]))
         if row is not None:
             assert float(row["mean_return"]) == message["mean_return"]
+
+
+def test_a_partial_last_csv_line_is_dropped_by_the_documented_rule(tmp_path: Path) -> None:
+    """What README and docs/logs.md tell readers of a killed run's CSV, checked: pandas keeps a
+    partial last line (padded with NaN, the cut number read as a wrong value); the rule 'drop
+    what follows the last newline' and read_iterations both give the complete rows only."""
+    import io
+
+    import pandas as pd
+
+    from npss.runlog import read_iterations
+
+    path = tmp_path / "iterations.csv"
+    path.write_text("trial,iteration,mean_return\n0,0,-8.25\n0,1,-7.5\n0,2,-7.12", encoding="utf-8")
+    naive = pd.read_csv(path, on_bad_lines="skip")
+    assert len(naive) == 3 and naive.mean_return.iloc[-1] == -7.12  # the wrong value is kept
+    cut = path.read_text(encoding="utf-8")
+    cut = cut[: cut.rfind("\n") + 1]
+    assert pd.read_csv(io.StringIO(cut)).iteration.tolist() == [0, 1]
+    assert [row["iteration"] for row in read_iterations(path)] == ["0", "1"]
+    path.write_text("trial,iteration,mean_return\n0,0,-8.25\n0,1,-7", encoding="utf-8")
+    assert pd.read_csv(path, on_bad_lines="skip").shape == (2, 3)  # short row padded: no skip

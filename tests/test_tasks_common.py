@@ -14,6 +14,7 @@ import inspect
 import textwrap
 
 import numpy as np
+import omegaconf
 import pytest
 
 from npss.tasks import TASKS, make_task, task_class
@@ -166,7 +167,6 @@ def test_invalid_option_values_name_the_key(name):
 
 
 def test_config_is_frozen_documented_and_hydra_compatible(name):
-    omegaconf = pytest.importorskip("omegaconf")
     cls = task_class(name).Config
     config = cls()
     with pytest.raises(dataclasses.FrozenInstanceError):

@@ -11,9 +11,9 @@ composing, an impossible value by the dataclass' ``__post_init__`` in :func:`fro
 from __future__ import annotations
 
 import dataclasses
-from importlib import resources
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from importlib import resources
 from typing import Any, Optional, get_type_hints
 
 from npss.registry import LEARNERS, TASKS, learner_class, make_config, task_class

@@ -3,8 +3,11 @@
 Both files are flushed after every iteration, so a run killed at any moment keeps every finished
 iteration readable:
 
-- the CSV is plain text; a killed run may end in a partial last line, which
-  :func:`read_iterations` drops (pandas ``read_csv(..., on_bad_lines="skip")`` works too);
+- the CSV is plain text; a killed run may end in a partial last line (no trailing newline).
+  pandas' ``read_csv`` does not drop it, with or without ``on_bad_lines="skip"``: it keeps the
+  short row and pads it with NaN, so a number cut short is read as a wrong value. Every complete
+  row ends with a newline, so a reader drops everything after the last newline, as
+  :func:`read_iterations` does (docs/logs.md shows the same in four lines of pandas);
 - the MCAP file is written in chunks that are closed (``Writer.flush``) after every iteration. A
   finished file has a summary and a footer and opens with any MCAP reader. A killed file has
   neither; read it with a *linear* scan (``mcap.reader.NonSeekingReader(f).iter_messages(

@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 
 from npss.experiment.config import RunConfig
-from npss.registry import make_learner, make_task
 from npss.learners.base import TIME_KEYS
+from npss.registry import make_learner, make_task
 from npss.samples import Samples
 from npss.tasks.base import Episodes, Task
 

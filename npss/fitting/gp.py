@@ -32,10 +32,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import lapack
+from scipy.linalg import lapack, solve_triangular
 from scipy.optimize import minimize
-
-from scipy.linalg import solve_triangular
 
 from npss.kernels import NystromMap, nystrom, rbf, strided_landmarks
 from npss.numerics import jittered_cholesky

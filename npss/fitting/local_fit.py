@@ -26,8 +26,6 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from npss.fitting.cecer import BISECTION_STEPS, cecer
-from npss.weighting.locality import Locality, adaptive_locality
-from npss.preprocessing import box_normalise, linear_features, standardise_returns
 from npss.fitting.regression import (
     PSD_TOLERANCE,
     Design,
@@ -38,7 +36,9 @@ from npss.fitting.regression import (
     weighted_moments,
 )
 from npss.numerics import jittered_cholesky
+from npss.preprocessing import box_normalise, linear_features, standardise_returns
 from npss.samples import Array, Samples
+from npss.weighting.locality import Locality, adaptive_locality
 
 
 @dataclass(frozen=True)

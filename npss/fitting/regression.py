@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from npss.numerics import pack, packed_indices, unpack
+from npss.numerics import packed_indices, unpack
 from npss.samples import Array
 
 #: Default (not from the paper), spec Sec. 10 "S PSD check": relative tolerance on lambda_min(S).

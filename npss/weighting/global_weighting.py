@@ -38,8 +38,8 @@ from npss.preprocessing import (
     standardise_contexts,
     standardise_returns,
 )
-from npss.weighting.dual import DualSolution, solve_dual
 from npss.samples import Array
+from npss.weighting.dual import DualSolution, solve_dual
 
 FEATURES = ("nystrom", "linear", "quadratic")
 
