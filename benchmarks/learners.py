@@ -1,4 +1,4 @@
-"""Learner benchmark at the paper's scale (spec algorithms.md Sec. 8; paper Sec. IV-V timing).
+"""Learner benchmark at the paper's scale (docs/algorithms.md#sec-8; paper Sec. IV-V timing).
 
 A synthetic memory of n = 3000 samples with 3-D contexts and D = 30 (the contextual quadratic task,
 ``npss.make_task("quadratic", param_dim=30, context_dim=3)``), stored covariances from five
@@ -71,7 +71,7 @@ def time_learner(name: str, task, memory: Samples, queries: int, iterations: int
 
 
 def local_dual(x, q, returns, phi, eps):
-    """Value and gradient of one local dual g(eta, nu) (spec Sec. 3.6) for scipy."""
+    """Value and gradient of one local dual g(eta, nu) (docs/algorithms.md#sec-3.6) for scipy."""
     eta, nu = x[0], x[1:]
     delta = returns - phi @ nu
     log_partition = logsumexp(delta / eta, b=q)

@@ -1,4 +1,4 @@
-"""Wall-time benchmark of the task rollouts (spec tasks.md 2.10, 3.5). Not a test.
+"""Wall-time benchmark of the task rollouts (docs/tasks.md#sec-2.10, 3.5). Not a test.
 
 Run from the repository root::
 
@@ -7,9 +7,10 @@ Run from the repository root::
 Prints median and min wall time over the repeats for: hole reaching, 600 episodes (npss); a
 straightforward batched NumPy hole reacher that samples all 100 points of every link at every step
 (``naive_hole_returns`` below, the same 600 episodes, fewer repeats because it takes seconds);
-cart-pole, 60 episodes (npss); gymnasium's own CartPole-v1 env stepped in a Python loop for the
-same 60 episodes (context attributes set as in spec 3.2); and the quadratic task, 600 episodes.
-Thetas are drawn from each task's initial distribution and contexts from ``sample_contexts``.
+cart-pole, 60 episodes (npss); gymnasium's own CartPole-v1 env stepped in a Python loop for the same
+60 episodes (context attributes set as in docs/algorithms.md#sec-3.2); and the quadratic task, 600
+episodes. Thetas are drawn from each task's initial distribution and contexts from
+``sample_contexts``.
 """
 
 from __future__ import annotations
@@ -78,7 +79,8 @@ def _naive_self_intersections(joints: np.ndarray) -> np.ndarray:
 
 
 def gym_cartpole_returns(thetas: np.ndarray, contexts: np.ndarray, seed: int) -> np.ndarray:
-    """CartPole-v1 returns with (masscart, length) set per episode (spec 3.2), Python loop."""
+    """CartPole-v1 returns with (masscart, length) set per episode (docs/algorithms.md#sec-3.2),
+    Python loop."""
     import gymnasium as gym
 
     env = gym.make("CartPole-v1")

@@ -77,7 +77,7 @@ def _hydra_main() -> None:
                 overrides = " ".join(HydraConfig.get().overrides.task)
                 print(f"npss-run: error in job [{overrides}]: {error}", file=sys.stderr)
                 raise
-            _fail(str(error), 1)
+            _fail(str(error), getattr(error, "exit_code", 1))
 
     entry()
 
@@ -115,7 +115,10 @@ def _resume(run_dir: Path, overrides: list[str]) -> None:
     from npss.experiment.runner import RunError, config_differences, load_config, resume
     from npss.experiment.trial import TaskFailure
 
-    stored = load_config(run_dir)
+    try:
+        stored = load_config(run_dir)
+    except RunError as error:
+        _fail(str(error), getattr(error, "exit_code", 1))
     new = stored
     result_keys = [o for o in overrides if o.split("=")[0].lstrip("+~") not in NON_RESULT_KEYS]
     if result_keys:
@@ -141,7 +144,7 @@ def _resume(run_dir: Path, overrides: list[str]) -> None:
         with _reported(run_dir):
             resume(run_dir, new)
     except (RunError, TaskFailure) as error:
-        _fail(str(error), 1)
+        _fail(str(error), getattr(error, "exit_code", 1))
 
 
 def _expand(overrides: list[str], multirun: bool) -> list[list[str]]:

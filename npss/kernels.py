@@ -95,7 +95,7 @@ def nystrom(
     jitter: float = 1e-8,
     eigen_cut: float = 1e-10,
 ) -> NystromMap:
-    """The whitened Nystrom map of spec Sec. 5.4 on the given landmarks (m, d).
+    """The whitened Nystrom map of docs/algorithms.md#sec-5.4 on the given landmarks (m, d).
 
     Decomposes K_mm + jitter * variance * I and keeps eigenvalues e_k >= eigen_cut * max e.
     """

@@ -1,7 +1,7 @@
 """Standardisation of returns and contexts, and the context features of the duals.
 
-Spec algorithms.md Sec. 1 ("Standardisation"): returns are standardised over the memory, eager
-kernels use standardised contexts c~, the locality kernel and the local regression use
+docs/algorithms.md#sec-1 ("Standardisation"): returns are standardised over the
+memory, eager kernels use standardised contexts c~, the locality kernel and the local regression use
 box-normalised contexts c^ = (c - low) / (high - low) built from the task's known ranges.
 """
 
@@ -15,8 +15,8 @@ from npss.samples import Array
 def standardise_returns(returns: Array) -> tuple[Array, bool]:
     """(R - mean R) / std R over the memory, and whether the returns were degenerate.
 
-    All-equal returns carry no information (spec Sec. 9, item 13): they map to zeros and the flag
-    is True, so that callers skip the dual and use the reference weights.
+    All-equal returns carry no information (docs/algorithms.md#sec-9, item 13): they map to zeros
+    and the flag is True, so that callers skip the dual and use the reference weights.
     """
     returns = np.asarray(returns, dtype=np.float64)
     centred = returns - returns.mean()
@@ -48,7 +48,7 @@ def linear_features(normalised: Array) -> Array:
     """phi(c) = c^ - mean(c^): linear, centred once over the memory, no constant (n, d_c).
 
     The constant is redundant with sum(p) = 1, and one global centring serves every local query
-    (spec Sec. 3.3 and 6.3 step 2).
+    (docs/algorithms.md#sec-3.3 and 6.3 step 2).
     """
     return normalised - normalised.mean(axis=0)
 

@@ -1,4 +1,4 @@
-"""The task interface shared by all contextual episodic tasks (spec tasks.md Sec. 1).
+"""The task interface shared by all contextual episodic tasks (docs/tasks.md#sec-1).
 
 A task is a contextual black-box objective: ``evaluate(thetas, contexts, rng) -> returns`` over a
 batch of episodes, higher is better. ``rollout`` returns the same returns plus per-episode

@@ -1,4 +1,4 @@
-"""Contextual cart-pole balancing (paper Sec. IV-B; spec tasks.md Sec. 3), batched in NumPy.
+"""Contextual cart-pole balancing (paper Sec. IV-B; docs/tasks.md#sec-3), batched in NumPy.
 
 Gymnasium's ``CartPole-v1`` (``CartPoleEnv``, the same in 0.29.1 and 1.4.0) with the cart mass
 and the pole half-length set per episode from the context. ``euler_step`` repeats every
@@ -15,7 +15,7 @@ about 0.009 s (gymnasium's env with the same policy in a Python loop: 0.2 s).
 | derived     | total_mass = masspole + m_c, polemass_length = masspole * l, per episode     |
 | state s     | (x, x_dot, theta, theta_dot) float64; observation o = float32(s)             |
 | parameters  | theta in R^4; a_t = 1[theta . o_t > 0]; force +force_mag if a_t = 1, else    |
-|             | -force_mag (linear bang-bang feedback, no bias [default, spec 3.4])          |
+|             | -force_mag (linear bang-bang feedback, no bias; docs/tasks.md#sec-3.4)       |
 | start       | s_0 ~ U(-init_range, init_range)^4 from the rng (gymnasium's reset), or zero |
 | episode end | abs(x) > x_threshold or abs(theta) > theta_threshold (strict, after the      |
 |             | step), or max_steps steps                                                    |
@@ -75,7 +75,8 @@ def _check_positive(key: str, value: Any, allow_zero: bool = False) -> None:
 
 @dataclass(frozen=True)
 class CartPoleConfig:
-    """Cart-pole settings (spec 3.1-3.4 and 4); plain values, so it doubles as the Hydra schema."""
+    """Cart-pole settings (docs/tasks.md#sec-3.1 to 3.4 and 4); plain values, so it doubles as the
+    Hydra schema."""
 
     context_low: tuple[float, ...] = (0.8, 0.4)
     """Lower corner of the context box (masscart kg, half pole length m): -20 % [PAPER, 3.2]."""
@@ -90,13 +91,15 @@ class CartPoleConfig:
     tau: float = 0.02
     """Time step (s) of the explicit Euler integration, gymnasium's value."""
     x_threshold: float = 2.4
-    """Cart position limit (m): gymnasium's 2.4 [default, spec 3.3]; 2.5 is paper-literal."""
+    """Cart position limit (m): gymnasium's 2.4 [default, docs/tasks.md#sec-3.3]; 2.5 is
+    paper-literal."""
     theta_threshold: float = 12 * 2 * math.pi / 360
     """Pole angle limit (rad): 12 degrees, computed exactly as gymnasium computes it."""
     max_steps: int = 500
     """Episode length limit: CartPole-v1's TimeLimit and the paper's 500."""
     init: str = "uniform"
-    """Start state: "uniform" (gymnasium's reset, from the rng) [default, spec 3.3] or "zero"
+    """Start state: "uniform" (gymnasium's reset, from the rng) [default, docs/tasks.md#sec-3.3] or
+    "zero"
     (the paper's "initialized at the origin")."""
     init_range: float = 0.05
     """Half-width of the uniform start-state box, gymnasium's value."""

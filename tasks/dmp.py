@@ -1,4 +1,5 @@
-"""Discrete dynamic movement primitive (DMP) of the hole-reaching controller (spec tasks.md 2.4).
+"""Discrete dynamic movement primitive (DMP) of the hole-reaching controller
+(docs/tasks.md#sec-2.4).
 
 The DMP of mp_pytorch 0.1.3 as configured by fancy-gym's ``fancy_DMP/HoleReacher-v0``, per joint:
 
@@ -14,7 +15,7 @@ h_k = bandwidth_factor / (c_{k+1} - c_k)^2 with h_{N-1} = h_{N-2}.
 
 The recursion is linear in (W, g, y_0, z_0) with coefficients that do not depend on the joint or
 the episode. :func:`response_matrices` therefore integrates it once for unit inputs; the velocities
-of any batch are then one matrix product (spec 2.10). This module imports only numpy.
+of any batch are then one matrix product (docs/tasks.md#sec-2.10). This module imports only numpy.
 """
 
 from __future__ import annotations

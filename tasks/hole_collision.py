@@ -1,9 +1,9 @@
-"""Kinematics and collision tests of the hole-reaching task (spec tasks.md 2.2, 2.6), exact.
+"""Kinematics and collision tests of the hole-reaching task (docs/tasks.md#sec-2.2, 2.6), exact.
 
 Wall collision (fancy-gym ``check_wall_collision``): a link from joint position a with link vector
 v = l (cos phi, sin phi) is sampled at the points P_k = a + s_k v, s = linspace(0, 1, K), evaluated
 in floating point exactly as fl(a + fl(s_k v)) (fancy-gym ``_get_line_points``; for an exact
-difference vector v = p_i - p_{i-1} it is the spec's P = p_{i-1} + s (p_i - p_{i-1})). The link
+difference vector v = p_i - p_{i-1} it is P = p_{i-1} + s (p_i - p_{i-1})). The link
 collides if some P_k satisfies one of the strict conditions
 
     (x < L and y < 0),   (x > R and y < 0),   (L < x < R and y < -d).
@@ -50,7 +50,7 @@ def cumulative_rows(values: Array) -> Array:
 
 
 def forward_kinematics(q: Array, link_lengths: Array) -> tuple[Array, Array]:
-    """Planar kinematics (spec 2.2) of relative joint angles q (J, ...).
+    """Planar kinematics (docs/tasks.md#sec-2.2) of relative joint angles q (J, ...).
 
     Returns link vectors l_i (cos phi_i, sin phi_i) (2, J, ...) with phi_i = sum_{j<=i} q_j and
     joint positions p_0 = 0, p_i = p_{i-1} + link vector i (2, J+1, ...), as fancy-gym does.

@@ -1,4 +1,5 @@
-"""Planar 5-link contextual hole reaching, variant HR-F (paper Sec. IV; spec tasks.md 2.1-2.10).
+"""Planar 5-link contextual hole reaching, variant HR-F (paper Sec. IV; docs/tasks.md#sec-2.1 to
+2.10).
 
 fancy-gym 0.3.0 ``fancy_DMP/HoleReacher-v0`` with a fixed start (arm straight up) and the hole set
 from the paper's context. Deterministic given (theta, c); the rollout is open-loop, so all
@@ -24,14 +25,14 @@ episodes are simulated at once:
 Reward per step t: -acc_cost * sum_j acc_{t,j}^2; at the last executed step also
 -||p_5 - g*||^2 - collision_penalty * collided. Return = sum over the executed steps.
 
-Initial search distribution (the paper is silent; spec 2.8) [default]: N(mu0, diag(sigma0^2)),
-weights 0 +- ``init_weight_std``, goals ``init_goals`` +- ``init_goal_std``. The goals
-[2.0, -0.7, -0.7, -1.1, -1.2] form an arch: the arm rises, bends over and holds its tip at
+Initial search distribution (the paper is silent; docs/tasks.md#sec-2.8) [default]: N(mu0,
+diag(sigma0^2)), weights 0 +- ``init_weight_std``, goals ``init_goals`` +- ``init_goal_std``. The
+goals [2.0, -0.7, -0.7, -1.1, -1.2] form an arch: the arm rises, bends over and holds its tip at
 (1.43, 0.97), above the middle of the hole-centre range, all joints but the base above y = 0.9.
-theta = 0 (the arm lies on the ground, 0.9 mm above it) collides at the slightest noise. The
-weights matter less than the goals at first (W = 500 theta_w, but the forcing is scaled by the
-phase). Measured on 600 uniform contexts, seed 0 (seed 1 agrees within 1 in the mean and 1 % in
-the collision rate):
+theta = 0 (the arm lies on the ground, 0.9 mm above it) collides at the slightest noise. The weights
+matter less than the goals at first (W = 500 theta_w, but the forcing is scaled by the phase).
+Measured on 600 uniform contexts, seed 0 (seed 1 agrees within 1 in the mean and 1 % in the
+collision rate):
 
 | goals mu0          | goal std | weight std | mean R | collided | std R | R p10 / p50 / p90       |
 |--------------------|----------|------------|--------|----------|-------|-------------------------|
@@ -82,14 +83,15 @@ def _number(key: str, value: Any, low: float, strict: bool) -> None:
 
 @dataclass(frozen=True)
 class HoleReachingConfig:
-    """HR-F constants (spec tasks.md 4); fancy-gym values unless marked as a default."""
+    """HR-F constants (docs/tasks.md#sec-4); fancy-gym values unless marked as a default."""
 
     context_low: list[float] = field(default_factory=lambda: [0.1, 0.5, 0.5])
     """Lower corner of the context box (w, x_c, d) [PAPER]."""
     context_high: list[float] = field(default_factory=lambda: [0.4, 2.5, 1.5])
     """Upper corner of the context box (w, x_c, d) [PAPER]."""
     start_q: list[float] = field(default_factory=lambda: [np.pi / 2, 0.0, 0.0, 0.0, 0.0])
-    """Start joint angles (rad), arm straight up; default (random_start=False, spec 2.2)."""
+    """Start joint angles (rad), arm straight up; default (random_start=False,
+    docs/tasks.md#sec-2.2)."""
     link_lengths: list[float] = field(default_factory=lambda: [1.0] * 5)
     """Link lengths (m); their number is the number of joints J."""
     collision_penalty: float = 100.0
@@ -217,7 +219,8 @@ class HoleReaching(Task):
         return std.ravel()
 
     def joint_velocities(self, thetas: Array) -> Array:
-        """Executed joint velocities u (J, n, T): DMP velocities clipped to +-max_vel (spec 2.5)."""
+        """Executed joint velocities u (J, n, T): DMP velocities clipped to +-max_vel
+        (docs/tasks.md#sec-2.5)."""
         cfg = self.config
         params = thetas.reshape(thetas.shape[0], len(cfg.link_lengths), cfg.num_basis + 1)
         scale = np.append(np.full(cfg.num_basis, cfg.weights_scale), cfg.goal_scale)

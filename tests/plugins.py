@@ -83,8 +83,8 @@ def slow_down_writing(delay: float) -> None:
         time.sleep(delay)
         save(*args)
 
-    npss.runlog.RunLog.write = slow_write
-    npss.runner.save_checkpoint = slow_save
+    npss.experiment.runlog.RunLog.write = slow_write
+    npss.experiment.runner.save_checkpoint = slow_save
 
 
 def main() -> None:

@@ -1,7 +1,8 @@
-"""Tests of the contextual cart-pole (tasks/cartpole.py, spec tasks.md Sec. 3).
+"""Tests of the contextual cart-pole (tasks/cartpole.py, docs/tasks.md#sec-3).
 
 Independent references: the golden file (shared/golden/cartpole.json) and gymnasium's own
-``CartPole-v1`` run step by step, with the context set on ``env.unwrapped`` as spec 3.2 says.
+``CartPole-v1`` run step by step, with the context set on ``env.unwrapped`` as docs/tasks.md#sec-3.2
+says.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ BALANCING = np.array([0.5, 1.0, 10.0, 2.0])
 
 
 def gym_env(context, x_threshold=2.4):
-    """gymnasium's CartPole-v1 with the context set as spec 3.2 prescribes."""
+    """gymnasium's CartPole-v1 with the context set as docs/tasks.md#sec-3.2 prescribes."""
     env = gym.make("CartPole-v1")
     u = env.unwrapped
     u.masscart, u.length = float(context[0]), float(context[1])
@@ -106,7 +107,7 @@ def test_random_episodes_match_gymnasium(x_threshold, init):
 
 def test_seeded_starts_reproduce_gymnasium_resets():
     """Nominal context, no injection: one generator drawn batch-wise == gymnasium's reset(seed)
-    followed by reset() per episode (spec engineering B.4)."""
+    followed by reset() per episode."""
     rng = np.random.default_rng(7)
     thetas = rng.standard_normal((40, 4))
     thetas[::2] = BALANCING

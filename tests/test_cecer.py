@@ -1,4 +1,5 @@
-"""npss.fitting.cecer against numpy.linalg.slogdet and a scalar brentq root (spec Sec. 6.2)."""
+"""npss.fitting.cecer against numpy.linalg.slogdet and a scalar brentq root
+(docs/algorithms.md#sec-6.2)."""
 
 from __future__ import annotations
 

@@ -83,6 +83,20 @@ def test_cli_bad_config_exits_2_with_one_line_and_no_folder(tmp_path: Path) -> N
     assert not (tmp_path / "results").exists()
 
 
+@pytest.mark.parametrize("override", ["learner.epsilon=inf", "learner.epsilon=-inf",
+                                      "learner.epsilon=nan", "task.gravity=inf",
+                                      "task.context_low=[0.8,nan]", "schedule.iterations=inf"])
+def test_cli_non_finite_value_exits_2_with_one_line_and_no_folder(
+    tmp_path: Path, override: str
+) -> None:
+    result = npss_run("learner=hybrid", "task=cartpole", override, "schedule=smoke", cwd=tmp_path)
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    key = override.split("=")[0]
+    assert len(lines) == 1 and key in lines[0] and "Traceback" not in result.stderr
+    assert not (tmp_path / "results").exists()
+
+
 def test_cli_bad_sweep_value_exits_2_before_any_job(tmp_path: Path) -> None:
     result = npss_run("-m", "learner=memory,bogus", "schedule=smoke", cwd=tmp_path)
     assert result.returncode == 2
@@ -134,7 +148,7 @@ def test_sweep_expansion_is_hydras_own() -> None:
     from npss.cli.run import ConfigError, _expand
 
     jobs = _expand(["learner=eager,memory", "seed=1,2", "task=hole"], multirun=True)
-    assert jobs == [["learner=eager", "seed=1", "task=hole"], ["learner=eager", "seed=2", "task=hole"],
-                    ["learner=memory", "seed=1", "task=hole"], ["learner=memory", "seed=2", "task=hole"]]
+    assert jobs == [[f"learner={learner}", f"seed={seed}", "task=hole"]
+                    for learner in ("eager", "memory") for seed in (1, 2)]
     with pytest.raises(ConfigError, match="needs -m"):
         _expand(["learner=eager,memory"], multirun=False)

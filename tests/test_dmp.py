@@ -1,7 +1,7 @@
-"""Tests of the DMP (tasks/dmp.py, spec tasks.md 2.4).
+"""Tests of the DMP (tasks/dmp.py, docs/tasks.md#sec-2.4).
 
-References: the basis values listed in the spec, scipy.integrate.solve_ivp on the same ODE, the
-analytic limit of the recursion, and the direct recursion for the response matrices.
+References: the basis values listed in docs/tasks.md#sec-2.4, scipy.integrate.solve_ivp on the same
+ODE, the analytic limit of the recursion, and the direct recursion for the response matrices.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ def hole_features(steps: int = STEPS, dt: float = DT) -> np.ndarray:
                             basis_widths(centres, 3.0))
 
 
-def test_basis_centres_and_widths_match_the_spec():
+def test_basis_centres_and_widths_match_the_documented_values():
     centres = basis_centres(5, 2.5)
     np.testing.assert_allclose(centres, [1, 0.535261, 0.286505, 0.153355, 0.082085], atol=1e-6)
     np.testing.assert_allclose(basis_widths(centres, 3.0),
@@ -53,8 +53,9 @@ def test_normalised_basis_features_sum_to_the_phase(x):
 
 def test_zero_weights_converge_to_the_goal():
     """Critically damped: the residual at t = 2 s is a fixed fraction of |g - y0|, within 1e-4 rad
-    for |g - y0| <= 0.85 rad (spec 2.9). The Euler discretisation gives 1.11e-4 |g - y0|, more
-    than the continuous ODE's 13.5 exp(-12.5) = 5e-5; the golden row 'zeros' confirms it (tip
+    for |g - y0| <= 0.85 rad (docs/tasks.md#sec-2.9). The Euler discretisation gives 1.11e-4 |g -
+    y0|, more than the continuous ODE's 13.5 exp(-12.5) = 5e-5; the golden row 'zeros' confirms it
+    (tip
     y = 0.000875 = 5 sin(1.75e-4) for g - y0 = -pi/2)."""
     goals = np.linspace(-0.85, 0.85, 9)
     ys, zs = integrate(np.zeros((9, 5)), goals, np.zeros(9), np.zeros(9), hole_features(),

@@ -1,4 +1,5 @@
-"""npss.fitting.gp against scikit-learn's GaussianProcessRegressor (per-sample alpha = sigma_n^2 / d),
+"""npss.fitting.gp against scikit-learn's GaussianProcessRegressor (per-sample alpha = sigma_n^2 /
+d),
 finite differences, and the exact predictive variance."""
 
 from __future__ import annotations

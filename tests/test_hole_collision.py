@@ -1,4 +1,5 @@
-"""Tests of the hole-reaching kinematics and collisions (tasks/hole_collision.py, spec 2.2, 2.6).
+"""Tests of the hole-reaching kinematics and collisions (tasks/hole_collision.py,
+docs/tasks.md#sec-2.2, 2.6).
 
 References: a direct K-point sampling of every link (fancy-gym's ``check_wall_collision``
 written out), fancy-gym's scalar ``ccw``/``intersect`` loop, and complex-number kinematics.
@@ -22,7 +23,8 @@ K = 100
 
 
 def sampled_wall(starts, vectors, left, right, depth, k=K):
-    """The reference: sample s = linspace(0, 1, k), P = a + s v, strict conditions (spec 2.6)."""
+    """The reference: sample s = linspace(0, 1, k), P = a + s v, strict conditions
+    (docs/tasks.md#sec-2.6)."""
     s = np.linspace(0.0, 1.0, k)
     x = starts[0][..., None] + s * vectors[0][..., None]
     y = starts[1][..., None] + s * vectors[1][..., None]
@@ -200,7 +202,7 @@ def test_forward_kinematics_known_poses_and_complex_reference():
 
 
 def test_known_poses_against_the_hole():
-    """Two links flat along the ground, then straight down at x = 2 (spec B.4 known poses)."""
+    """Two links flat along the ground, then straight down at x = 2 (a known pose)."""
     q = np.array([0.0, 0.0, -np.pi / 2, 0.0, 0.0])
     vectors, joints = forward_kinematics(q, np.ones(5))
 

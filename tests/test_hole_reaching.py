@@ -1,8 +1,8 @@
-"""Tests of the hole-reaching task HR-F (tasks/hole_reaching.py, spec tasks.md 2.1-2.9, 4).
+"""Tests of the hole-reaching task HR-F (tasks/hole_reaching.py, docs/tasks.md#sec-2.1 to 2.9, 4).
 
-References: the golden file (fancy-gym 0.3.0 oracle), the hand checks of spec 2.9, and a literal
-step-by-step rollout written below (a loop over steps following spec 2.4-2.7, with the 100-point
-wall sampling and fancy-gym's ccw loop).
+References: the golden file (fancy-gym 0.3.0 oracle), the hand checks of docs/tasks.md#sec-2.9, and
+a literal step-by-step rollout written below (a loop over steps following docs/tasks.md#sec-2.4 to
+2.7, with the 100-point wall sampling and fancy-gym's ccw loop).
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ def test_hand_checks_of_spec_2_9(task, rng):
 
 
 def reference_episode(theta, context):
-    """One episode, step by step, written from spec 2.4-2.7 (fancy-gym's loop)."""
+    """One episode, step by step, written from docs/tasks.md#sec-2.4 to 2.7 (fancy-gym's loop)."""
     params = theta.reshape(5, 6)
     weights, goals = 500.0 * params[:, :5], params[:, 5]
     centres = np.exp(-2.5 * np.linspace(0, 2.0, 5) / 2.0)

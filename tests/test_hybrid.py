@@ -1,6 +1,7 @@
-"""The hybrid learner (Alg. 3): the structural test of spec Sec. 7 (flat locality: hybrid with a
-linear global dual == memory-based learner), the placement of the phases, checkpoint resume and
-the combined configuration. The shared fitting path is tested against a per-query reference in
+"""The hybrid learner (Alg. 3): the structural test of docs/algorithms.md#sec-7 (flat locality:
+hybrid with a linear global dual == memory-based learner), the placement of the phases, checkpoint
+resume and the combined configuration. The shared fitting path is tested against a per-query
+reference in
 test_memory.py for both learners."""
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ def memory_samples(task, n: int, seed: int) -> Samples:
 @pytest.mark.parametrize("param_dim", [4, 30])
 def test_flat_locality_hybrid_equals_memory(param_dim: int) -> None:
     """h -> inf without adaptation gives q = 1/n, so the local dual is the global linear dual,
-    u = p, and both learners must propose the same thetas for the same rng (spec Sec. 7)."""
+    u = p, and both learners must propose the same thetas for the same rng
+    (docs/algorithms.md#sec-7)."""
     task = npss.make_task("quadratic", param_dim=param_dim, context_dim=3)
     samples = memory_samples(task, 300, seed=0)
     flat = dict(bandwidth=1e8, adapt_bandwidth=False, epsilon=0.5)

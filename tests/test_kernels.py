@@ -46,7 +46,8 @@ def test_nystrom_with_all_points_reproduces_k(rng):
 
 
 def test_nystrom_residual_is_psd_on_new_points(rng):
-    """K - Phi Phi^T is a PSD kernel on any point set: the variance bound of npss.fitting.gp needs it."""
+    """K - Phi Phi^T is a PSD kernel on any point set: the variance bound of npss.fitting.gp needs
+    it."""
     x = rng.normal(size=(200, 2))
     nmap = nystrom(x[strided_landmarks(200, 30)], np.array([0.8, 1.5]), 1.7)
     points = np.vstack([x, rng.normal(size=(50, 2)) * 2])

@@ -76,7 +76,8 @@ def test_rerunning_a_sweep_with_resume_auto_skips_finished_jobs(tmp_path: Path) 
     assert npss_run(*args, results=results).returncode == 0
     csvs = sorted(sweep_dir.glob("*/iterations.csv"))
     before = {p: p.read_bytes() for p in csvs}
-    (csvs[0].parent / "checkpoints" / "trial_000.pkl").unlink()  # this job must be redone
+    for checkpoint in (csvs[0].parent / "checkpoints").glob("trial_000.*"):
+        checkpoint.unlink()  # this job must be redone
     again = npss_run(*args, "resume=auto", results=results)
     assert again.returncode == 0, again.stderr
     assert again.stderr.count("already finished") == len(csvs) - 1

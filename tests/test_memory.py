@@ -1,6 +1,6 @@
 """The memory-based learner (Alg. 2) against a straightforward per-query implementation (scipy
-minimize of the local dual, numpy fit in the query-centred form, brentq CECER), plus the
-robustness cases of the spec (Sec. 9). The fitting path is shared with the hybrid learner, so the
+minimize of the local dual, numpy fit in the query-centred form, brentq CECER), plus the robustness
+cases (docs/algorithms.md#sec-9). The fitting path is shared with the hybrid learner, so the
 reference and robustness tests run for both learners."""
 
 from __future__ import annotations
@@ -39,7 +39,8 @@ def log_det(matrix: np.ndarray) -> float:
 
 
 def reference_policy(samples: Samples, task, query: np.ndarray, weights_of, gamma: float):
-    """One query, written out directly (spec Sec. 6.3 steps 1-6, query-centred regression)."""
+    """One query, written out directly (docs/algorithms.md#sec-6.3 steps 1-6, query-centred
+    regression)."""
     low, high = task.context_low, task.context_high
     contexts = (samples.contexts - low) / (high - low)
     c_star = (query - low) / (high - low)
@@ -67,7 +68,7 @@ def reference_policy(samples: Samples, task, query: np.ndarray, weights_of, gamm
 
 
 def local_dual_weights(samples: Samples, epsilon: float):
-    """p of the local dual by scipy minimize (spec Sec. 6.3 step 2)."""
+    """p of the local dual by scipy minimize (docs/algorithms.md#sec-6.3 step 2)."""
     returns = (samples.returns - samples.returns.mean()) / samples.returns.std()
 
     def weights_of(q: np.ndarray, contexts: np.ndarray) -> np.ndarray:
@@ -102,7 +103,8 @@ def test_matches_the_per_query_reference(name: str) -> None:
     proposals = learner.ask(queries, np.random.default_rng(1))
     weights_of = local_dual_weights(samples, 1.0) if name == "memory" else hybrid_weights(learner)
     for j, query in enumerate(queries):
-        mean, cov = reference_policy(samples, task, query, weights_of, learner.config.gamma_per_dim * 5)
+        gamma = learner.config.gamma_per_dim * 5
+        mean, cov = reference_policy(samples, task, query, weights_of, gamma)
         np.testing.assert_allclose(proposals.means[j], mean, rtol=1e-5, atol=1e-5)
         np.testing.assert_allclose(proposals.covariances[j], cov, rtol=1e-4, atol=1e-7)
 

@@ -75,7 +75,8 @@ def test_uniform_weights_give_ols() -> None:
 
 
 def test_large_offset_keeps_the_local_covariance() -> None:
-    """Global centring: a mean of 1e6 must not swamp a residual variance of ~1e-6 (spec 8.2)."""
+    """Global centring: a mean of 1e6 must not swamp a residual variance of ~1e-6
+    (docs/algorithms.md#sec-8.2)."""
     inputs, targets, weights = problem(4, offset=1e6)
     targets = 1e6 + inputs @ np.ones((3, 4)) + 1e-3 * np.random.default_rng(0).normal(size=(40, 4))
     _, cov = weighted_linear_gaussian(inputs, targets, weights, 0.0, np.array([0, 1, 1], bool))

@@ -1,5 +1,6 @@
-"""npss.weighting.dual: the dual against a naive scipy formula, its gradient against finite differences,
-the solver's optimality conditions, and the invariances of spec algorithms.md Sec. 3.7."""
+"""npss.weighting.dual: the dual against a naive scipy formula, its gradient against finite
+differences,
+the solver's optimality conditions, and the invariances of docs/algorithms.md#sec-3.7."""
 
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ def problem(rng: np.random.Generator, n: int = 60, k: int = 3, local: bool = Fal
 
 
 def naive_dual(x, returns, features, epsilon, q, penalty):
-    """Spec Sec. 3.2 typed directly, with scipy's weighted logsumexp."""
+    """Spec docs/algorithms.md#sec-3.2 typed directly, with scipy's weighted logsumexp."""
     eta, v = x[0], x[1:]
     phi_hat = q @ features
     lse = logsumexp((returns - features @ v) / eta, b=q)
@@ -89,7 +90,7 @@ def test_penalised_optimum_is_stationary(rng):
 
 
 def test_constant_feature_is_a_flat_direction(rng):
-    """With the v.phi_hat term a constant feature cannot lower g (spec Sec. 3.3)."""
+    """With the v.phi_hat term a constant feature cannot lower g (docs/algorithms.md#sec-3.3)."""
     returns, features, _ = problem(rng)
     features = np.column_stack([features, np.ones(60)])
     x = np.r_[0.9, rng.normal(size=4)]

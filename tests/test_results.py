@@ -19,7 +19,8 @@ def _g(value: float, digits: int) -> str:
 def _table_rows(report: str, heading: str) -> dict[str, str]:
     """learner -> table row below ``heading`` in REPORT.md."""
     lines = report.split(heading, 1)[1].splitlines()
-    rows = [line for line in lines[:12] if line.startswith("| ") and not line.startswith("| learner")]
+    rows = [line for line in lines[:12]
+            if line.startswith("| ") and not line.startswith("| learner")]
     return {row.split("|")[1].strip(): row for row in rows}
 
 

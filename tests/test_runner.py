@@ -45,7 +45,7 @@ def test_run_writes_config_csv_mcap_and_checkpoints(tmp_path: Path) -> None:
     assert np.isfinite(df.eval_return).all()
     assert (out / "config.yaml").exists()
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
-        "trial_000.pkl", "trial_001.pkl"]
+        "trial_000.npz", "trial_000.prev.npz", "trial_001.npz", "trial_001.prev.npz"]
 
 
 def test_same_seed_same_numbers_and_other_seed_differs(tmp_path: Path) -> None:

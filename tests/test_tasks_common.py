@@ -1,4 +1,4 @@
-"""Contract tests that every registered task passes (spec tasks.md Sec. 1, tasks/base.py).
+"""Contract tests that every registered task passes (docs/tasks.md#sec-1, tasks/base.py).
 
 Parametrised over the built-in tasks of ``npss.tasks.TASKS`` (add a new built-in to BUILTIN).
 References: numpy (shapes, dtypes, box bounds), the same task evaluated episode by episode,

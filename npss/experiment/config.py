@@ -1,5 +1,5 @@
-"""Experiment configuration: the typed ``RunConfig`` of :func:`npss.experiment.runner.run`, and its Hydra
-schema.
+"""Experiment configuration: the typed ``RunConfig`` of :func:`npss.experiment.runner.run`, and its
+Hydra schema.
 
 The defaults of every learner and task live in their own ``Config`` dataclasses
 (``npss.learners.*``, ``npss.tasks.*``); this module mirrors them as Hydra structured configs
@@ -54,7 +54,8 @@ class Schedule:
 
 @dataclass(frozen=True)
 class RunConfig:
-    """Everything :func:`npss.experiment.runner.run` needs; built by :func:`from_hydra` or by hand."""
+    """Everything :func:`npss.experiment.runner.run` needs; built by :func:`from_hydra` or by
+    hand."""
 
     task: str = "cartpole"
     """Task name, one of npss.tasks.TASKS."""
@@ -160,7 +161,7 @@ RunSchema = mutable_schema(
     RunConfig, "RunSchema",
     [("learner", Any, field(default=None)), ("task", Any, field(default=None)),
      ("schedule", ScheduleSchema, field(default_factory=ScheduleSchema)),
-     ("resume", Optional[str], field(default=None))],  # noqa: UP007 - OmegaConf needs Optional
+     ("resume", Optional[str], field(default=None))],
     exclude=("task", "learner", "task_options", "learner_options", "schedule"),
 )
 

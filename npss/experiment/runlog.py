@@ -15,11 +15,11 @@ iteration readable:
 
 MCAP topics (JSON messages, each channel with a JSON schema):
 
-| topic         | one message per      | fields                                                  |
-|---------------|----------------------|---------------------------------------------------------|
-| ``/iterations`` | trial x iteration  | the CSV row                                             |
-| ``/episodes``   | trial x iteration  | trial, iteration, returns (Q,), contexts (Q, d_c), details |
-| ``/trials``     | finished trial     | trial, seed, iterations, rollouts, final/best return, wall time |
+| topic           | one message per   | fields                                                    |
+|-----------------|-------------------|-----------------------------------------------------------|
+| ``/iterations`` | trial x iteration | the CSV row                                               |
+| ``/episodes``   | trial x iteration | trial, iteration, returns (Q,), contexts (Q, d_c), details |
+| ``/trials``     | finished trial    | trial, seed, iterations, rollouts, final/best return, time |
 
 The resolved configuration is stored as MCAP metadata ``config`` (key ``yaml``).
 """

@@ -1,4 +1,4 @@
-"""One trial of contextual policy search: the only loop over iterations (spec algorithms.md Sec. 2).
+"""One trial of contextual policy search: the only loop over iterations (docs/algorithms.md#sec-2).
 
     memory <- n0 episodes from the initial search distribution            (iteration 0)
     for iteration = 1 .. iterations:
@@ -84,7 +84,8 @@ def _rollout(
         episodes = task.rollout(thetas, contexts, rng)
     except Exception as error:  # noqa: BLE001 - any task failure is reported with its episode
         if not drop:
-            raise TaskFailure(f"{where}: the task raised {type(error).__name__}: {error}") from error
+            message = f"{where}: the task raised {type(error).__name__}: {error}"
+            raise TaskFailure(message) from error
         return _rollout_one_by_one(task, thetas, contexts, rng)
     valid = np.isfinite(episodes.returns)
     if not drop and not valid.all():

@@ -1,6 +1,6 @@
 """Covariance Estimation with Controlled Entropy Reduction (CECER), batched over Q queries
-(Abdolmaleki et al., Humanoids 2015, paper ref. 15 via IROS 2016; spec algorithms.md Sec. 6.2,
-Sec. 8.1 step 6, Sec. 9 item 7).
+(Abdolmaleki et al., Humanoids 2015, paper ref. 15 via IROS 2016; docs/algorithms.md#sec-6.2,
+docs/algorithms.md#sec-8.1 step 6, docs/algorithms.md#sec-9 item 7).
 
 The new covariance is the convex combination of the weighted ML sample covariance S and the old
 covariance whose entropy is a target below the old one::
@@ -8,10 +8,10 @@ covariance whose entropy is a target below the old one::
     Sigma(lambda) = lambda S + (1 - lambda) Sigma_old,    H_tgt = H(Sigma_old) - gamma
     lambda = 1 if H(S) >= H_tgt, else the root of H(Sigma(lambda)) = H_tgt in (0, 1)
 
-In the eigenvalue form (Sec. 6.2; L L^T = Sigma_old, tau_k the eigenvalues of L^-1 S L^-T,
-clipped at 0) the entropy change is 1/2 sum_k log(1 + lambda (tau_k - 1)), concave in lambda and
-0 at lambda = 0, so the root is unique; it is found by vectorised bisection over (Q, D). A singular
-S (tau_k = 0) gives lambda < 1 and Sigma stays positive definite.
+In the eigenvalue form (docs/algorithms.md#sec-6.2; L L^T = Sigma_old, tau_k the eigenvalues of L^-1
+S L^-T, clipped at 0) the entropy change is 1/2 sum_k log(1 + lambda (tau_k - 1)), concave in lambda
+and 0 at lambda = 0, so the root is unique; it is found by vectorised bisection over (Q, D). A
+singular S (tau_k = 0) gives lambda < 1 and Sigma stays positive definite.
 """
 
 from __future__ import annotations
@@ -23,7 +23,8 @@ from scipy.linalg.lapack import dtrtri
 
 from npss.samples import Array
 
-#: Default (not from the paper), spec Sec. 10 "CECER solve": bisection steps and upper end.
+#: Default (not from the paper), docs/algorithms.md#sec-10 "CECER solve": bisection steps and
+#: upper end.
 BISECTION_STEPS = 50
 LAMBDA_MAX = 1.0 - 1e-12
 

@@ -1,21 +1,23 @@
 """The weighted ("cost-regularised") GP policy of the eager learner.
 
-Spec algorithms.md Sec. 5.6-5.8 and 8.3 (paper Alg. 1: "fit global non-parametric policy").
+docs/algorithms.md#sec-5.6 to 5.8 and 8.3 (paper Alg. 1: "fit global non-parametric policy").
 GP regression from standardised contexts c~ to standardised parameters Y (n, D), the D outputs
 independent with one shared ARD squared-exponential kernel and one noise level, sample i having
 noise variance sigma_n^2 / d_i (mean-1 weights d = n p)::
 
     K_y = K_f + sigma_n^2 diag(1 / d) + jitter s_f^2 I,   K_f = s_f^2 exp(-1/2 sum_l dc_l^2 / l_l^2)
-    NLML = 1/2 sum_j y_j^T K_y^-1 y_j + D/2 log|K_y| + nD/2 log 2 pi                 (spec 5.7)
+    NLML = 1/2 sum_j y_j^T K_y^-1 y_j + D/2 log|K_y| + nD/2 log 2 pi   (docs/algorithms.md#sec-5.7)
     mean(c*) = k_*^T K_y^-1 Y,   var(c*) = s_f^2 + sigma_n^2 - k_*^T K_y^-1 k_*
 
 Hyperparameters xi = (log l_1..d_c, log s_f, log sigma_n). One Cholesky serves all outputs; K_y^-1
 comes from LAPACK dpotri and every gradient trace is a sum of W * dK_y (no n x n x D tensor).
-The jitter policy (spec 5.8) tries the relative jitters in turn; ``None`` means all failed.
+The jitter policy (docs/algorithms.md#sec-5.8) tries the relative jitters in turn; ``None``
+means all failed.
 
-Predictive variance (spec 8.3) for Q queries: exactly, V = L^-1 K_*^T by one triangular solve,
-or (``variance_landmarks > 0``) with a proven bound, at a fraction of that cost. With a Nystrom map
-phi of K_f (k~(x, y) = phi(x).phi(y), residual kernel E = k - k~ positive semi-definite),
+Predictive variance (docs/algorithms.md#sec-8.3) for Q queries: exactly, V = L^-1 K_*^T by one
+triangular solve, or (``variance_landmarks > 0``) with a proven bound, at a fraction of that
+cost. With a Nystrom map phi of K_f (k~(x, y) = phi(x).phi(y), residual kernel E = k - k~
+positive semi-definite),
 B = K_y^-1 Phi and M = Phi^T B precomputed at fit time, and e = k_* - Phi phi_*::
 
     k_*^T K_y^-1 k_* = 2 k_*^T B phi_* - phi_*^T M phi_* + e^T K_y^-1 e,

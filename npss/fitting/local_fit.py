@@ -1,7 +1,8 @@
 """The policy-fitting step shared by the memory-based and hybrid learners: steps 3-6 of local
-CECER for all Q queries (Alg. 2 and 3 "Fit local generalizing policy"; spec algorithms.md
-Sec. 6.3 steps 3-6, Sec. 7, Sec. 8.1 steps 3-6, Sec. 9 items 6-7). Step 7, theta* ~ N(mu, Sigma*)
-with the jitter policy of Sec. 9 item 7, is done for every learner by ``Learner.ask``.
+CECER for all Q queries (Alg. 2 and 3 "Fit local generalizing policy"; docs/algorithms.md#sec-6.3
+steps 3-6, docs/algorithms.md#sec-7, docs/algorithms.md#sec-8.1 steps 3-6, docs/algorithms.md#sec-9
+items 6-7). Step 7, theta* ~ N(mu, Sigma*) with the jitter policy of docs/algorithms.md#sec-9 item
+7, is done for every learner by ``Learner.ask``.
 
 Given fit weights P (Q, n) (the local REPS weights p for the memory learner, u = q d / sum for the
 hybrid) and the locality q (Q, n)::
@@ -12,7 +13,8 @@ hybrid) and the locality q (Q, n)::
     Sigma* = CECER(S, Sigma_old(c*), gamma)
 
 The query-independent rows x_i give the same slope and mean as the query-centred form because the
-intercept is not penalised (Sec. 6.3 step 3), so every moment is one GEMM shared by all queries.
+intercept is not penalised (docs/algorithms.md#sec-6.3 step 3), so every moment is one GEMM shared
+by all queries.
 """
 
 from __future__ import annotations
@@ -29,13 +31,11 @@ from npss.fitting.cecer import BISECTION_STEPS, cecer
 from npss.fitting.regression import (
     PSD_TOLERANCE,
     Design,
-    pack,
     prepare_design,
     solve_moments,
-    unpack,
     weighted_moments,
 )
-from npss.numerics import jittered_cholesky
+from npss.numerics import jittered_cholesky, pack, unpack
 from npss.preprocessing import box_normalise, linear_features, standardise_returns
 from npss.samples import Array, Samples
 from npss.weighting.locality import Locality, adaptive_locality
@@ -43,33 +43,36 @@ from npss.weighting.locality import Locality, adaptive_locality
 
 @dataclass(frozen=True)
 class LocalFitConfig:
-    """Local linear-Gaussian fit and CECER (spec Sec. 6.3 steps 3-7 and Sec. 10)."""
+    """Local linear-Gaussian fit and CECER (docs/algorithms.md#sec-6.3 steps 3-7 and
+    docs/algorithms.md#sec-10)."""
 
     gamma_per_dim: float = 0.02
     """CECER entropy reduction per update, gamma = gamma_per_dim * D nats (0.6 for the 30-D hole
     task, 0.08 for the 4-D cart-pole policy). Default (not from the paper), measured: the bound is
     relative to Sigma_old(c*) = sum_i q_i Sigma_i, which averages the covariances of all
     keep / per_iteration = 5 generations in the memory and so lags the current policy; at the
-    spec's 0.005 per dimension the searched entropy fell by only ~0.04 nats per iteration on the
+    earlier 0.005 per dimension the searched entropy fell by only ~0.04 nats per iteration on the
     hole task (sigma / 2 over 500 iterations, not the intended / 12), exploration noise kept
     ~35 % of the episodes colliding and the tip distance fell from 2.0 m to 1.0 m in 85
     iterations. At 0.02 it falls ~0.115 nats per iteration (2.0 -> 0.24 m in 110 iterations);
     cart-pole (3 trials x 100 iterations) learned as fast or faster."""
     ridge_scale: float = 1e-4
     """Slope ridge rho = ridge_scale * tr(G_slope) / d_c. Default (not from the paper): scale-aware,
-    keeps the 1 + d_c normal equations regular for collinear neighbourhoods (spec Sec. 9 item 6)."""
+    keeps the 1 + d_c normal equations regular for collinear neighbourhoods
+    (docs/algorithms.md#sec-9 item 6)."""
     query_chunk: int = 600
     """Queries processed together; bounds memory at ~5 (query_chunk x n) float64 arrays. Default
     (not from the paper): all 600 hole-reaching queries at once (14 MB per array at n = 3000)."""
     jitter_scale: float = 1e-10
     """Jitter delta = jitter_scale * tr(Sigma_old) / D, only if the Cholesky of Sigma_old(c*) fails.
-    Default (not from the paper), spec Sec. 9 item 7 (Sigma* is jittered by Learner.ask)."""
+    Default (not from the paper), docs/algorithms.md#sec-9 item 7 (Sigma* is jittered by
+    Learner.ask)."""
     psd_tolerance: float = PSD_TOLERANCE
     """Recompute S exactly if lambda_min(S) < -psd_tolerance tr(S). Default (not from the paper):
-    spec Sec. 8.2, guards the cancellation of the moment form."""
+    docs/algorithms.md#sec-8.2, guards the cancellation of the moment form."""
     cecer_bisection_steps: int = BISECTION_STEPS
     """Bisection steps for the CECER lambda on [0, 1 - 1e-12]. Default (not from the paper):
-    50 halvings resolve lambda to ~1e-15 (spec Sec. 10)."""
+    50 halvings resolve lambda to ~1e-15 (docs/algorithms.md#sec-10)."""
     fit_threads: int = 1
     """BLAS threads of the local fit (0: the BLAS default). Default (not from the paper):
     measured on this 2-core machine, 2 threads made the memory learner's ask ~10 % faster when
@@ -165,7 +168,8 @@ def slope_ridge(gram: Array, offsets: Array, ridge_scale: float) -> Array:
 def fit_local(
     memory: MemoryArrays, weights: Array, q: Array, queries: Array, config: LocalFitConfig
 ) -> LocalPolicies:
-    """Steps 3-6 of Sec. 6.3 for m queries: fit weights (m, n), locality q (m, n), box-normalised
+    """Steps 3-6 of docs/algorithms.md#sec-6.3 for m queries: fit weights (m, n), locality q (m, n),
+    box-normalised
     queries c^* (m, d_c) -> LocalPolicies."""
     with threadpool_limits(int(config.fit_threads) or None, user_api="blas"):
         return _fit_local(memory, weights, q, queries, config)

@@ -1,5 +1,6 @@
 """Batched weighted linear-Gaussian fit: the policy-fitting step of local CECER, the hybrid and
-C-REPS (spec algorithms.md Sec. 4, Sec. 6.3 steps 3-4, Sec. 8.1 steps 3-4, Sec. 8.2).
+C-REPS (docs/algorithms.md#sec-4, docs/algorithms.md#sec-6.3 steps 3-4, docs/algorithms.md#sec-8.1
+steps 3-4, docs/algorithms.md#sec-8.2).
 
 For each of Q weightings p_j (the rows of ``weights``, normalised to sum to 1) of the same n
 samples (x_i, theta_i)::
@@ -7,13 +8,14 @@ samples (x_i, theta_i)::
     beta_j = (X^T P_j X + rho_j J)^{-1} X^T P_j Theta,     P_j = diag(p_j),  J = diag(penalise)
     S_j    = sum_i p_ji r_ji r_ji^T,   r_ji = theta_i - beta_j^T x_i    (ML, around the new fit)
 
-All Q fits share one GEMM ``weights @ features`` over the memory (the moment form of Sec. 8.1).
-The targets are centred globally, theta~ = theta - mean(theta), and augmented with a column of
-ones, y = [theta~, 1], so that the moment expansion S = E[y y^T] - beta^T B - B^T beta +
-beta^T G beta does not cancel catastrophically (Sec. 8.2) and is exact for any inputs: the fit of
-the ones column, m = A^{-1} X^T p, is e_0 when X has an unpenalised constant column, and in general
-carries the part of the mean that the inputs do not absorb. S is symmetrised; rows that fail the
-check lambda_min(S) >= -tol tr(S) are recomputed exactly from residuals.
+All Q fits share one GEMM ``weights @ features`` over the memory (the moment form of
+docs/algorithms.md#sec-8.1). The targets are centred globally, theta~ = theta - mean(theta), and
+augmented with a column of ones, y = [theta~, 1], so that the moment expansion S = E[y y^T] - beta^T
+B - B^T beta + beta^T G beta does not cancel catastrophically (docs/algorithms.md#sec-8.2) and is
+exact for any inputs: the fit of the ones column, m = A^{-1} X^T p, is e_0 when X has an unpenalised
+constant column, and in general carries the part of the mean that the inputs do not absorb. S is
+symmetrised; rows that fail the check lambda_min(S) >= -tol tr(S) are recomputed exactly from
+residuals.
 """
 
 from __future__ import annotations
@@ -25,7 +27,8 @@ import numpy as np
 from npss.numerics import packed_indices, unpack
 from npss.samples import Array
 
-#: Default (not from the paper), spec Sec. 10 "S PSD check": relative tolerance on lambda_min(S).
+#: Default (not from the paper), docs/algorithms.md#sec-10 "S PSD check": relative tolerance on
+#: lambda_min(S).
 PSD_TOLERANCE = 1e-10
 
 

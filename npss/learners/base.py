@@ -1,4 +1,4 @@
-"""The learner interface (spec algorithms.md Sec. 2, engineering.md B.2).
+"""The learner interface (docs/algorithms.md#sec-2, engineering.md B.2).
 
 One loop owned by the runner serves every learner::
 
@@ -40,7 +40,7 @@ SAMPLING_KEYS = ("sample_jitter",)
 
 
 #: Jitter factors (times tr(Sigma)/D) tried in turn when a proposal covariance is not
-#: numerically positive definite; default (not from the paper), spec algorithms.md Sec. 9 item 7.
+#: numerically positive definite; default (not from the paper), docs/algorithms.md#sec-9 item 7.
 SAMPLING_JITTER = (0.0, 1e-10, 1e-8, 1e-6, 1e-4)
 
 

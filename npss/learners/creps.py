@@ -1,8 +1,8 @@
-"""Contextual REPS with hand-chosen features: the parametric baseline (spec algorithms.md Sec. 4).
+"""Contextual REPS with hand-chosen features: the parametric baseline (docs/algorithms.md#sec-4).
 
-``tell``: the global C-REPS dual (weighting phase; ``npss.weighting.global_weighting`` with quadratic context
-features by default), then the linear-Gaussian policy theta ~ N(W^T psi(c), Sigma) with
-psi(c) = [1, c^] on the box-normalised context (fitting phase)::
+``tell``: the global C-REPS dual (weighting phase; ``npss.weighting.global_weighting`` with
+quadratic context features by default), then the linear-Gaussian policy theta ~ N(W^T psi(c), Sigma)
+with psi(c) = [1, c^] on the box-normalised context (fitting phase)::
 
     W = (Psi^T P Psi + rho J)^-1 Psi^T P Theta,   J = diag(0, 1, ..., 1)  (no ridge on the bias)
     Sigma = sum_i p_i r_i r_i^T,                  r_i = theta_i - W^T psi_i  (around the new W)
@@ -33,11 +33,14 @@ class CREPSConfig(GlobalWeightingConfig):
     """The global-dual fields (inherited, features quadratic) and the policy fit."""
 
     features: str = "quadratic"
-    """C-REPS dual features: quadratic in c^ (spec Sec. 10; < 0.01 s, 8 L-BFGS iterations)."""
+    """C-REPS dual features: quadratic in c^ (docs/algorithms.md#sec-10; < 0.01 s, 8 L-BFGS
+    iterations)."""
     ridge: float = 1e-4
-    """rho on the non-bias columns of the mean fit; default 1e-4, bolero's ridge (spec Sec. 4)."""
+    """rho on the non-bias columns of the mean fit; default 1e-4, bolero's ridge
+    (docs/algorithms.md#sec-4)."""
     covariance_jitter_levels: tuple[float, ...] = (1e-10, 1e-8, 1e-6, 1e-4)
-    """delta / (tr(Sigma) / D) tried in turn if Sigma's Cholesky fails; default (spec Sec. 9.7)."""
+    """delta / (tr(Sigma) / D) tried in turn if Sigma's Cholesky fails; default
+    (docs/algorithms.md#sec-9 item 7)."""
 
     def __post_init__(self) -> None:
         self._validate_global_weighting()

@@ -4,14 +4,15 @@
                    policy fitting step: fit the global non-parametric policy pi~(theta | c)
                    for episode j:       sample theta from pi~(theta | c_j)
 
-Spec algorithms.md Sec. 5.10. ``tell`` runs the weighting step (``npss.weighting.global_weighting``, NP-REPS
-with whitened Nystrom features) and the fitting step: mean-1 weights d = n p, the weighted mean
-and std of theta per dimension, Y = (Theta - theta_p) / s, ML-II of the GP hyperparameters on a
-deterministic weight-stratified subsample (warm-started, capped), then one full-n factorisation
-with the Cholesky jitter policy (Sec. 5.8): jitter levels, then the previous hyperparameters, then
-the previous policy (before any policy exists: the task's initial distribution). ``ask``
-evaluates the GP at all Q contexts at once (Sec. 8.3) and returns the search distribution
-N(theta_p + s * mu(c*), diag(s^2) sigma_*^2(c*)); the base class samples it.
+docs/algorithms.md#sec-5.10. ``tell`` runs the weighting step
+(``npss.weighting.global_weighting``, NP-REPS with whitened Nystrom features) and the fitting step:
+mean-1 weights d = n p, the weighted mean and std of theta per dimension, Y = (Theta - theta_p) / s,
+ML-II of the GP hyperparameters on a deterministic weight-stratified subsample (warm-started,
+capped), then one full-n factorisation with the Cholesky jitter policy (docs/algorithms.md#sec-5.8):
+jitter levels, then the previous hyperparameters, then the previous policy (before any policy
+exists: the task's initial distribution). ``ask`` evaluates the GP at all Q contexts at once
+(docs/algorithms.md#sec-8.3) and returns the search distribution N(theta_p + s * mu(c*), diag(s^2)
+sigma_*^2(c*)); the base class samples it.
 """
 
 from __future__ import annotations
@@ -43,36 +44,38 @@ class EagerConfig(GlobalWeightingConfig):
     """Global-dual fields (inherited) plus the GP policy; all defaults are not from the paper."""
 
     gp_lengthscale_bounds: tuple[float, float] = (1.0, 20.0)
-    """ML-II bounds of every lengthscale (standardised context units). Deviation: the spec's
-    lower bound is 0.05, but ML-II drove every lengthscale to its lower bound in every measured
+    """ML-II bounds of every lengthscale (standardised context units). Not the usual small
+    lower bound (0.05): ML-II drove every lengthscale to its lower bound in every measured
     run (bounds 0.05, 0.25, 0.5, 1): with the noise sigma_n^2 / d, a vanishing lengthscale turns
     K_f into weight-independent white noise, which the marginal likelihood prefers. The lower
     bound is thus in effect the lengthscale; at 0.05 the policy learnt no context dependence
     (quadratic task, 25 iterations: held-out return -4.8 -> -2.8, at 1.0: -4.8 -> -0.3). 1.0 is
     also the fallback l_V of the weighting."""
     gp_signal_std_bounds: tuple[float, float] = (0.05, 10.0)
-    """ML-II bounds of s_f (units of the standardised theta); spec Sec. 5.7."""
+    """ML-II bounds of s_f (units of the standardised theta); docs/algorithms.md#sec-5.7."""
     gp_noise_std_bounds: tuple[float, float] = (1e-3, 2.0)
-    """ML-II bounds of sigma_n; spec Sec. 5.7 (keeps K_y conditioned)."""
+    """ML-II bounds of sigma_n; docs/algorithms.md#sec-5.7 (keeps K_y conditioned)."""
     gp_lengthscale_start: float = 1.0
-    """First-iteration lengthscales, then warm start; spec Sec. 5.7."""
+    """First-iteration lengthscales, then warm start; docs/algorithms.md#sec-5.7."""
     gp_signal_std_start: float = 1.0
-    """First-iteration s_f, then warm start; spec Sec. 5.7."""
+    """First-iteration s_f, then warm start; docs/algorithms.md#sec-5.7."""
     gp_noise_std_start: float = 0.5
-    """First-iteration sigma_n, then warm start; spec Sec. 5.7."""
+    """First-iteration sigma_n, then warm start; docs/algorithms.md#sec-5.7."""
     gp_maxiter: int = 20
-    """L-BFGS-B iteration cap of ML-II per tell (warm-started); spec Sec. 5.7 says 15-20."""
+    """L-BFGS-B iteration cap of ML-II per tell (warm-started); docs/algorithms.md#sec-5.7 says
+    15-20."""
     gp_ftol: float = 1e-6
     """ML-II relative NLML-reduction tolerance: 1e-6 of an NLML of ~nD = 3e4 is 0.03 nats."""
     gp_subsample: int = 600
-    """ML-II runs on this many points (keeping their d) when n is larger; spec Sec. 5.7 (a)
-    suggests 1000. 600 keeps the paper-scale tell (n = 3000) under 1 s: measured 0.8 s against
+    """ML-II runs on this many points (keeping their d) when n is larger; docs/algorithms.md#sec-5.7
+    (a) suggests 1000. 600 keeps the paper-scale tell (n = 3000) under 1 s: measured 0.8 s against
     1.1-1.6 s with 1000, for the same 10-15 NLML evaluations per warm-started fit."""
     gp_jitter_levels: tuple[float, ...] = (1e-8, 1e-6, 1e-4)
-    """Relative jitters (times s_f^2 = mean diag K_f) tried after none; spec Sec. 5.8."""
+    """Relative jitters (times s_f^2 = mean diag K_f) tried after none;
+    docs/algorithms.md#sec-5.8."""
     gp_min_weight: float = 1e-12
     """Points with d = n p below this are left out (noise >= 1e12 sigma_n^2: no influence, and
-    sigma_n^2 / d stays finite); spec Sec. 5.6 offers 1e-6 as an option."""
+    sigma_n^2 / d stays finite); docs/algorithms.md#sec-5.6 offers 1e-6 as an option."""
     gp_variance_landmarks: int = 300
     """Nystrom landmarks for the bounded predictive variance (0: exact, one triangular solve);
     300 passed the bound for >95 % of queries in measurements at n = 3000."""
@@ -181,7 +184,8 @@ class EagerLearner(Learner):
         return diagnostics
 
     def _fit(self, samples: Samples, p: Array) -> dict[str, float]:
-        """The policy-fitting step (spec Sec. 5.6-5.8); returns the GP diagnostics."""
+        """The policy-fitting step (docs/algorithms.md#sec-5.6 to 5.8); returns the GP
+        diagnostics."""
         cfg = self.config
         weights = p.shape[0] * p
         keep = weights > cfg.gp_min_weight

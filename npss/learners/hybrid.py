@@ -1,5 +1,5 @@
-"""The hybrid learner: global weights, local fit (paper Alg. 3, Sec. III-C; spec algorithms.md
-Sec. 7, Sec. 8.1)::
+"""The hybrid learner: global weights, local fit (paper Alg. 3, Sec. III-C;
+docs/algorithms.md#sec-7, docs/algorithms.md#sec-8.1)::
 
     weighting step:           Optimize the dual function g for eta and alpha
                               Compute the global sample weights d^k
@@ -8,13 +8,14 @@ Sec. 7, Sec. 8.1)::
                               Sample and execute parameters from pi_j(theta | c_j)
 
 The weighting call of the memory-based learner (Alg. 2) moves out of the query loop into ``tell``
-(``npss.weighting.global_weighting.GlobalWeighting``, the eager learner's global dual); ``ask`` times the
-fitting step (locality, the combination u, local linear Gaussian, CECER) and ``Learner.ask``
-samples theta* ~ N(mu, Sigma*) outside it. The paper does not say how the global weights d and the
-locality combine; the default (spec Sec. 7) is the Nadaraya-Watson conditional of the reweighted
-joint, u_j = q_j d / sum_i q_ji d_i, the memory learner's p with the local dual replaced by the
-global one. Entropy control (CECER with Sigma_old(c*) from q) is kept. The per-query KL(u || q) is
-not bounded by epsilon (only the global average is), so it is reported per query.
+(``npss.weighting.global_weighting.GlobalWeighting``, the eager learner's global dual); ``ask``
+times the fitting step (locality, the combination u, local linear Gaussian, CECER) and
+``Learner.ask`` samples theta* ~ N(mu, Sigma*) outside it. The paper does not say how the global
+weights d and the locality combine; the default (docs/algorithms.md#sec-7) is the Nadaraya-Watson
+conditional of the reweighted joint, u_j = q_j d / sum_i q_ji d_i, the memory learner's p with the
+local dual replaced by the global one. Entropy control (CECER with Sigma_old(c*) from q) is kept.
+The per-query KL(u || q) is not bounded by epsilon (only the global average is), so it is reported
+per query.
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ WEIGHTING_DIAGNOSTICS = ("kl_u_mean", "kl_u_max", "ess_u_min", "ess_u_median")
 @dataclass(frozen=True)
 class HybridConfig(LocalityConfig, LocalFitConfig, GlobalWeightingConfig):
     """Hyperparameters of the hybrid learner: the locality kernel, the local fit and the global
-    dual (every value is a default, not from the paper; spec Sec. 10)."""
+    dual (every value is a default, not from the paper; docs/algorithms.md#sec-10)."""
 
 
 def weighting_record(locality: Locality, kl: Array, ess: Array) -> dict[str, Array]:

@@ -8,7 +8,8 @@ differ only where the paper says they differ:
 | learner | fit weights P per query                     | where the weights are computed        |
 |---------|---------------------------------------------|---------------------------------------|
 | memory  | a local REPS dual per query (p)             | in ``ask`` (timed as ``t_weighting``) |
-| hybrid  | u = q d / sum q d with one global dual's d  | d in ``tell``, u in ``ask`` (``t_fitting``) |
+| hybrid  | u = q d / sum q d with one global dual's d  | d in ``tell``, u in ``ask``
+(``t_fitting``) |
 
 A subclass sets ``weighting_phase`` and implements ``_fit_weights`` and
 ``_weighting_diagnostics``; the hybrid learner also overrides ``_weigh_globally``.

@@ -1,5 +1,5 @@
-"""The memory-based learner: local CECER (paper Alg. 2, Sec. III-B; spec algorithms.md Sec. 6,
-Sec. 8.1)::
+"""The memory-based learner: local CECER (paper Alg. 2, Sec. III-B; docs/algorithms.md#sec-6,
+docs/algorithms.md#sec-8.1)::
 
     for episode j = 1, ..., samples:
         weighting step:       Compute locality weightings w_j^k
@@ -8,14 +8,14 @@ Sec. 8.1)::
         policy fitting step:  Fit local generalizing policy pi_j(theta | c_j)
                               Sample and execute parameters from pi_j(theta | c_j)
 
-All episodes of an iteration read the memory as it stood at the iteration's start (spec Sec. 2),
-so the episode loop runs batched over the queries, in chunks of ``query_chunk``. ``tell`` keeps the
-memory and its query-independent arrays (untimed: no weighting or fitting happens there); ``ask``
-times the weighting step (locality, local duals) and the fitting step (local linear Gaussian,
-CECER); ``Learner.ask`` samples theta* ~ N(mu, Sigma*) outside both. The paper leaves open the
-kernel, the features of the local dual and all values: the kernel is a Gaussian on box-normalised
-contexts with an adaptive bandwidth (``LocalityConfig``), the local dual uses linear features
-phi = c^ - c-bar (``LocalDualConfig``).
+All episodes of an iteration read the memory as it stood at the iteration's start
+(docs/algorithms.md#sec-2), so the episode loop runs batched over the queries, in chunks of
+``query_chunk``. ``tell`` keeps the memory and its query-independent arrays (untimed: no weighting
+or fitting happens there); ``ask`` times the weighting step (locality, local duals) and the fitting
+step (local linear Gaussian, CECER); ``Learner.ask`` samples theta* ~ N(mu, Sigma*) outside both.
+The paper leaves open the kernel, the features of the local dual and all values: the kernel is a
+Gaussian on box-normalised contexts with an adaptive bandwidth (``LocalityConfig``), the local dual
+uses linear features phi = c^ - c-bar (``LocalDualConfig``).
 """
 
 from __future__ import annotations
@@ -56,14 +56,14 @@ WEIGHTING_DIAGNOSTICS = (
 @dataclass(frozen=True)
 class MemoryConfig(LocalityConfig, LocalDualConfig, LocalFitConfig):
     """Hyperparameters of the memory-based learner: the locality kernel, the local dual and the
-    local fit (every value is a default, not from the paper; spec Sec. 10)."""
+    local fit (every value is a default, not from the paper; docs/algorithms.md#sec-10)."""
 
 
 def local_weights(
     memory: MemoryArrays, locality: Locality, config: MemoryConfig
 ) -> LocalDualSolution:
     """Alg. 2 weighting step after the locality: the local duals, or p = q for degenerate
-    returns (spec Sec. 9 item 13)."""
+    returns (docs/algorithms.md#sec-9 item 13)."""
     epsilon = capped_epsilon(config.epsilon, locality.ess)
     if memory.degenerate:
         return reference_solution(

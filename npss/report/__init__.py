@@ -1,5 +1,5 @@
 """``npss-report``: the paper's figures (Sec. V, Figs. 3 and 4) and a summary table, from run logs
-only (spec engineering.md B.5 and A.6; reading: :mod:`npss.report.load`).
+only (reading: :mod:`npss.report.load`; the logs: docs/logs.md).
 
 Written to the output folder, per task:
 

@@ -1,5 +1,5 @@
 """The figures of ``npss-report``: one function per panel of the paper's Figs. 3 and 4 (Sec. V;
-spec engineering.md A.6): learning curves against rollouts, phase times per iteration on a log
+): learning curves against rollouts, phase times per iteration on a log
 axis, each the mean over trials with a band of mean +- k std over trials.
 
 matplotlib is imported lazily with the Agg backend (no display needed, deterministic output).

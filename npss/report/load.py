@@ -1,5 +1,5 @@
 """Reading run logs for ``npss-report``: find the run folders, read their configuration and
-iterations, and check that the runs of one task can be compared (spec engineering.md B.5).
+iterations, and check that the runs of one task can be compared.
 
 Only the logs are read (``config.yaml``, ``iterations.csv``, ``log.mcap``, formats in the
 README, section "Logs"); no learner or task is imported.
@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 import yaml
 
@@ -160,6 +161,10 @@ def _numeric_rows(folder: Path, source: str, rows: pd.DataFrame) -> pd.DataFrame
     if bad:
         raise ReportError(f"{folder}: {source} has missing or non-numeric values in "
                           f"{', '.join(bad)}")
+    infinite = [c for c in (*REQUIRED, *OPTIONAL)
+                if c in numeric.columns and np.isinf(numeric[c].to_numpy()).any()]
+    if infinite:
+        raise ReportError(f"{folder}: {source} has infinite values in {', '.join(infinite)}")
     for column in OPTIONAL:
         if column not in numeric.columns:
             numeric[column] = float("nan")
@@ -174,8 +179,9 @@ def _canonical(value: Any) -> str:
 def check_comparable(runs: Iterable[Run]) -> None:
     """ReportError unless the runs of each task agree on every key of COMPARED that they set.
 
-    ``npss-run`` writes every option to config.yaml, :func:`npss.experiment.runner.run` only the overrides
-    of a hand-made RunConfig; a key one run lacks is taken to be at its default, which cannot be
+    ``npss-run`` writes every option to config.yaml, :func:`npss.experiment.runner.run` only the
+    overrides of a hand-made RunConfig; a key one run lacks is taken to be at its default, which
+    cannot be
     checked without importing the task (the report reads the logs only)."""
     known: dict[tuple[str, str, str], tuple[str, Path]] = {}
     for run in runs:

@@ -1,6 +1,7 @@
-"""The text outputs of ``npss-report`` (spec engineering.md B.5): ``summary.md`` (the summary
-table, formatted, with the definitions of its columns) and ``index.html`` (one self-contained
-page: every PNG embedded as a base64 data URI, links to the PDFs, the same table and notes).
+"""The text outputs of ``npss-report`` (docs/logs.md describes the logs it reads): ``summary.md``
+(the summary table, formatted, with the definitions of its columns) and ``index.html`` (one
+self-contained page: every PNG embedded as a base64 data URI, links to the PDFs, the same table and
+notes).
 """
 
 from __future__ import annotations

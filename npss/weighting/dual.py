@@ -1,16 +1,18 @@
 """The REPS dual in global and local form, its weights and the L-BFGS-B solver.
 
-Spec algorithms.md Sec. 3 (paper Eqs. 5-6). One function serves both forms: the reference weights
+docs/algorithms.md#sec-3 (paper Eqs. 5-6). One function serves both forms: the reference weights
 q enter only as the ``b`` weights of a log-sum-exp, carried as log q (None = uniform 1/n)::
 
-    g(eta, v) = eta eps + v.phi_hat + eta log sum_i q_i exp(delta_i / eta) + sum_k lambda_k v_k^2 / 2
+    g(eta, v) = eta eps + v.phi_hat + eta log sum_i q_i exp(delta_i / eta)
+                + sum_k lambda_k v_k^2 / 2
     delta_i   = R_i - v.phi(c_i),      phi_hat = sum_i q_i phi(c_i)
     p_i       = q_i exp(delta_i / eta) / sum_j q_j exp(delta_j / eta)                  (Eq. 5)
 
-The v.phi_hat term, which the paper's Eq. 6 omits, is kept (spec Sec. 3.3): without it the dual is
-unbounded below, and with it grad_v g = phi_hat - E_p[phi] (+ lambda v), i.e. feature matching.
-The penalty is lambda_V ||v||^2 / 2 (scalar lambda, spec Sec. 5.4) or a per-feature vector lambda_k,
-which is the same dual after rescaling the features (used to precondition L-BFGS-B).
+The v.phi_hat term, which the paper's Eq. 6 omits, is kept (docs/algorithms.md#sec-3.3): without
+it the dual is unbounded below, and with it grad_v g = phi_hat - E_p[phi] (+ lambda v), i.e.
+feature matching. The penalty is lambda_V ||v||^2 / 2 (scalar lambda, docs/algorithms.md#sec-5.4)
+or a per-feature vector lambda_k, which is the same dual after rescaling the features (used to
+precondition L-BFGS-B).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from npss.samples import Array
 
 @dataclass(frozen=True)
 class DualSolution:
-    """Result of :func:`solve_dual` with the post-solve checks of spec Sec. 3.8."""
+    """Result of :func:`solve_dual` with the post-solve checks of docs/algorithms.md#sec-3.8."""
 
     eta: float
     v: Array
@@ -101,14 +103,15 @@ def _dual(
     delta = returns - features @ v
     z = log_q + delta / eta
     z_max = np.max(z)
-    w = np.exp(z - z_max)  # max subtracted: never exponentiate raw delta (spec Sec. 3.5)
+    # max subtracted: never exponentiate raw delta (docs/algorithms.md#sec-3.5)
+    w = np.exp(z - z_max)
     total = w.sum()
     p = w / total
     lse = z_max + np.log(total)
     mean_delta = float(p @ delta)
     g = eta * epsilon + v @ phi_hat + eta * lse + 0.5 * np.sum(penalty * v * v)
     grad = np.empty_like(x)
-    grad[0] = epsilon + lse - mean_delta / eta  # Sec. 3.6
+    grad[0] = epsilon + lse - mean_delta / eta  # docs/algorithms.md#sec-3.6
     grad[1:] = phi_hat - features.T @ p + penalty * v
     return float(g), grad, p, float(lse), mean_delta
 
@@ -170,7 +173,8 @@ def kl_divergence(p: Array, q: Array) -> float:
 
 
 def effective_sample_size(p: Array) -> float:
-    """ESS = (sum p)^2 / sum p^2, i.e. 1 / sum p_i^2 for normalised weights (spec Sec. 3.4)."""
+    """ESS = (sum p)^2 / sum p^2, i.e. 1 / sum p_i^2 for normalised weights
+    (docs/algorithms.md#sec-3.4)."""
     p = np.asarray(p, dtype=np.float64)
     return float(p.sum() ** 2 / np.sum(p**2))
 
@@ -193,7 +197,8 @@ def solve_dual(
     """Minimise the dual with L-BFGS-B and the analytic gradient, from x0 = [eta0, v0 (or 0)].
 
     ``gtol`` and ``ftol`` are scipy's L-BFGS-B tolerances (projected gradient, relative
-    reduction). The checks of spec Sec. 3.8 are reported, never enforced: kl_ok, eta_at_bound.
+    reduction). The checks of docs/algorithms.md#sec-3.8 are reported, never enforced: kl_ok,
+    eta_at_bound.
     """
     returns, features = _check(returns, features)
     if not epsilon > 0:
@@ -205,7 +210,8 @@ def solve_dual(
     penalty = _penalty(penalty, k)
     log_q = _log_q(log_base_weights, n)
     phi_hat = np.exp(log_q) @ features
-    # The solver works on y = [log eta, v] (spec Sec. 3.8): the same minimum, but when the KL
+    # The solver works on y = [log eta, v] (docs/algorithms.md#sec-3.8): the same minimum, but when
+    # the KL
     # bound cannot bind (e.g. most returns tied at the maximum, late in cart-pole) eta runs to
     # its lower bound in a few steps instead of crawling there in thousands.
     y0 = np.zeros(1 + k)

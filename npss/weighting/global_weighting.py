@@ -1,10 +1,11 @@
 """The global weighting step of the eager and hybrid learners (paper Alg. 1 and 3, weighting step).
 
 "Optimize the dual function g for eta and alpha; compute the global sample weights d^k." Spec
-algorithms.md Sec. 5.2-5.5 and 5.10, in its recommended form:
+algorithms.md docs/algorithms.md#sec-5.2 to 5.5 and 5.10, in its recommended form:
 
-1. returns standardised over the memory (all-equal returns: p = 1/n and a flag, spec Sec. 9.13);
-2. features phi(c): whitened Nystrom features of an RBF kernel on standardised contexts c~ with the
+1. returns standardised over the memory (all-equal returns: p = 1/n and a flag,
+docs/algorithms.md#sec-9 item 13); 2. features phi(c): whitened Nystrom features of an RBF kernel on
+standardised contexts c~ with the
    RKHS penalty lambda_V ||v||^2 / 2 (``features="nystrom"``, NP-REPS), or the C-REPS features
    linear / quadratic in the box-normalised context c^ (``"linear"``, ``"quadratic"``);
 3. (l_V, lambda_V) chosen every ``cv_every`` calls by a ``cv_folds``-fold held-out dual over the
@@ -15,10 +16,11 @@ algorithms.md Sec. 5.2-5.5 and 5.10, in its recommended form:
 Implementation choices (defaults, not from the paper): Nystrom landmarks are the evenly strided
 memory subset (deterministic; ``tell`` has no rng); held-out folds are interleaved (index mod
 folds), so each fold mixes all iterations of the FIFO memory; the landmarks of a CV run come from
-the whole (sub)set it scores (contexts only, no returns), so held-out rows are mapped by the same Nystrom
-map; the dual is preconditioned by rescaling each feature by sqrt(Var(phi_k) / eta + lambda_k),
-an exact change of variables that cut L-BFGS-B iterations 5-10x in measurements; and the dual runs
-with ``dual_threads`` BLAS threads because its matrix-vector products are too small for threading.
+the whole (sub)set it scores (contexts only, no returns), so held-out rows are mapped by the same
+Nystrom map; the dual is preconditioned by rescaling each feature by sqrt(Var(phi_k) / eta +
+lambda_k), an exact change of variables that cut L-BFGS-B iterations 5-10x in measurements; and the
+dual runs with ``dual_threads`` BLAS threads because its matrix-vector products are too small for
+threading.
 """
 
 from __future__ import annotations
@@ -46,28 +48,32 @@ FEATURES = ("nystrom", "linear", "quadratic")
 
 @dataclass(frozen=True)
 class GlobalWeightingConfig:
-    """Hyperparameters of the global dual (spec Sec. 10). Every value is a default (not from the
-    paper) unless stated. Subclasses with their own ``__post_init__`` call
+    """Hyperparameters of the global dual (docs/algorithms.md#sec-10). Every value is a default (not
+    from the paper) unless stated. Subclasses with their own ``__post_init__`` call
     ``self._validate_global_weighting()``."""
 
     epsilon: float = 0.5
-    """KL bound of the global dual; default 0.5 (spec Sec. 5.5; sweep 0.25, 0.5, 1)."""
+    """KL bound of the global dual; default 0.5 (docs/algorithms.md#sec-5.5; sweep 0.25, 0.5, 1)."""
     features: str = "nystrom"
     """Context features: "nystrom" (NP-REPS kernel baseline), "linear" or "quadratic" (C-REPS)."""
     nystrom_size: int = 500
-    """Nystrom landmarks m = min(n, nystrom_size); default 500 (matched the exact dual, l_V >= 1)."""
+    """Nystrom landmarks m = min(n, nystrom_size); default 500 (matched the exact dual, l_V >=
+    1)."""
     nystrom_jitter: float = 1e-8
-    """Jitter added to K_mm (times the kernel variance 1); default from spec Sec. 5.4."""
+    """Jitter added to K_mm (times the kernel variance 1); default from
+    docs/algorithms.md#sec-5.4."""
     nystrom_eigen_cut: float = 1e-10
-    """Eigenvalues of K_mm below this times the largest are dropped; default from spec Sec. 5.4."""
+    """Eigenvalues of K_mm below this times the largest are dropped; default from
+    docs/algorithms.md#sec-5.4."""
     v_lengthscale: float = 1.0
     """l_V in standardised context units, used until (and if no) CV selects one; default 1.0."""
     v_penalty: float = 1e-3
     """lambda_V, the RKHS penalty, used until (and if no) CV selects one; default 1e-3."""
     v_lengthscale_grid: tuple[float, ...] = (0.5, 1.0, 2.0)
-    """Held-out grid of l_V; default from spec Sec. 5.5."""
+    """Held-out grid of l_V; default from docs/algorithms.md#sec-5.5."""
     v_penalty_grid: tuple[float, ...] = (1e-2, 1e-3, 1e-4)
-    """Held-out grid of lambda_V; default from spec Sec. 5.5 (1e-1 and 0 degrade the weights)."""
+    """Held-out grid of lambda_V; default from docs/algorithms.md#sec-5.5 (1e-1 and 0 degrade the
+    weights)."""
     cv_every: int = 10
     """Run the held-out selection on calls 0, k, 2k, ...; 0 never (fallback values); default 10."""
     cv_folds: int = 5
@@ -96,7 +102,8 @@ class GlobalWeightingConfig:
     kl_tolerance: float = 0.1
     """Post-solve check |KL - epsilon| <= kl_tolerance epsilon; 0.1 is sparisi/mips' tolKL."""
     ess_factor: float = 10.0
-    """Post-solve check ESS >= ess_factor * D (when D is known); default 10 (spec Sec. 3.8)."""
+    """Post-solve check ESS >= ess_factor * D (when D is known); default 10
+    (docs/algorithms.md#sec-3.8)."""
     dual_threads: int = 1
     """BLAS threads of the whole weighting step (features, held-out selection, duals); default 1
     (2 threads made each dual step ~5x slower here). Fixed, not inherited, because floating-point
@@ -206,7 +213,8 @@ class GlobalWeighting:
         return replace(sol, v=sol.v / scale)
 
     def select(self, contexts: Array, returns: Array) -> tuple[float, float, float]:
-        """Held-out choice of (l_V, lambda_V) minimising the mean held-out dual (spec Sec. 5.5);
+        """Held-out choice of (l_V, lambda_V) minimising the mean held-out dual
+        (docs/algorithms.md#sec-5.5);
         returns (l_V, lambda_V, score), the fallback values and inf if no pair scored."""
         cfg = self.config
         n = returns.shape[0]

@@ -1,6 +1,7 @@
 """The local REPS duals of the memory-based learner, all Q queries in one batched damped Newton
-(Alg. 2 "Optimize local dual function g_j for eta and nu"; spec algorithms.md Sec. 3, Sec. 6.3
-step 2, Sec. 8.1 step 2, Sec. 8.2, Sec. 9 item 4).
+(Alg. 2 "Optimize local dual function g_j for eta and nu"; docs/algorithms.md#sec-3,
+docs/algorithms.md#sec-6.3 step 2, docs/algorithms.md#sec-8.1 step 2, docs/algorithms.md#sec-8.2,
+docs/algorithms.md#sec-9 item 4).
 
 For query j with locality q_j (a row of log q), standardised returns R~ and the linear features
 phi = c^ - mean(c^) (no constant; the constant is redundant with sum p = 1)::
@@ -10,10 +11,11 @@ phi = c^ - mean(c^) (no constant; the constant is redundant with sum p = 1)::
     p_ji = q_ji exp(delta_i / eta) / sum_k q_jk exp(delta_k / eta)
 
 with eps_j = min(eps, 1/2 log ESS_q,j) so that no single neighbour can absorb the KL budget
-(Sec. 9 item 4). Gradient and Hessian are the moments of (delta / eta^{3/2}, phi / eta^{1/2})
-under p (Sec. 3.6), one GEMM of p with the per-sample moments of z = [R~, phi]. Each Newton step
-is limited by a fraction-to-boundary rule so that eta_min < eta < eta_max and by a cap on how far
-eta may shrink in one step, and Armijo backtracking runs only on the rows that are still active.
+(docs/algorithms.md#sec-9 item 4). Gradient and Hessian are the moments of (delta / eta^{3/2}, phi /
+eta^{1/2}) under p (docs/algorithms.md#sec-3.6), one GEMM of p with the per-sample moments of z =
+[R~, phi]. Each Newton step is limited by a fraction-to-boundary rule so that eta_min < eta <
+eta_max and by a cap on how far eta may shrink in one step, and Armijo backtracking runs only on the
+rows that are still active.
 """
 
 from __future__ import annotations
@@ -29,26 +31,30 @@ from npss.samples import Array
 
 @dataclass(frozen=True)
 class LocalDualConfig:
-    """The local dual and its Newton solver (spec Sec. 6.3 step 2 and Sec. 10)."""
+    """The local dual and its Newton solver (docs/algorithms.md#sec-6.3 step 2 and
+    docs/algorithms.md#sec-10)."""
 
     epsilon: float = 1.0
     """Local KL bound eps (capped per query at 1/2 log ESS_q). Default (not from the paper):
-    measured ESS_p median 48 at eps = 1 (spec Sec. 10, range 0.5-1.5)."""
+    measured ESS_p median 48 at eps = 1 (docs/algorithms.md#sec-10, range 0.5-1.5)."""
     eta0: float = 1.0
     """Start value of eta for every query, every iteration. Default (not from the paper): eta is
-    O(1) on standardised returns (spec Sec. 10). Warm-starting from the previous iteration's
+    O(1) on standardised returns (docs/algorithms.md#sec-10). Warm-starting from the previous
+    iteration's
     median eta was measured to need more Newton steps (4-9 instead of 3-6), so there is none."""
     eta_min: float = 1e-6
     """Lower bound of eta. Default (not from the paper): reaching it signals collapse."""
     eta_max: float = 1e6
-    """Upper bound of eta. Default (not from the paper): the spec's eta bounds [1e-6, 1e6]."""
+    """Upper bound of eta. Default (not from the paper): eta in [1e-6, 1e6], as for the global
+    dual."""
     newton_tol: float = 1e-7
-    """Stop a query when ||grad g|| < newton_tol. Default (not from the paper), spec Sec. 10."""
+    """Stop a query when ||grad g|| < newton_tol. Default (not from the paper),
+    docs/algorithms.md#sec-10."""
     newton_max_iter: int = 50
     """Newton iteration cap. Default (not from the paper): ~7x the measured 7 iterations."""
     fraction_to_boundary: float = 0.99
     """A step moves eta at most this fraction of the way to its bound. Default (not from the
-    paper), spec Sec. 8.2: keeps eta > eta_min without a log transform."""
+    paper), docs/algorithms.md#sec-8.2: keeps eta > eta_min without a log transform."""
     eta_max_shrink: float = 5.0
     """A Newton step divides eta by at most this factor. Default (not from the paper): the
     quadratic model underestimates the curvature Var_p(delta) / eta^3 below the current eta, and
@@ -111,7 +117,8 @@ class LocalDualSolution:
 
 
 def capped_epsilon(epsilon: float, ess_q: Array) -> Array:
-    """eps_j = min(eps, 1/2 log ESS_q,j) (Q,): then max_i q_ji <= exp(-eps_j) (Sec. 9 item 4)."""
+    """eps_j = min(eps, 1/2 log ESS_q,j) (Q,): then max_i q_ji <= exp(-eps_j)
+    (docs/algorithms.md#sec-9 item 4)."""
     return np.minimum(float(epsilon), 0.5 * np.log(np.maximum(ess_q, 1.0)))
 
 
@@ -281,7 +288,8 @@ def _solve(
 def reference_solution(
     q: Array, ess_q: Array, epsilon: Array, eta_max: float, context_dim: int
 ) -> LocalDualSolution:
-    """p = q (Q, n) without solving, for degenerate (all-equal) returns (spec Sec. 9 item 13);
+    """p = q (Q, n) without solving, for degenerate (all-equal) returns (docs/algorithms.md#sec-9
+    item 13);
     eta is reported as eta_max, the limit in which the dual's weights equal q, and nu = 0."""
     count = q.shape[0]
     zeros = np.zeros(count)

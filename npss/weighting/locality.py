@@ -1,5 +1,6 @@
 """Locality weights of the memory-based and hybrid learners (Alg. 2 "Compute locality
-weightings w_j^k"; spec algorithms.md Sec. 6.3 step 1, Sec. 8.1 step 1, Sec. 9 item 5).
+weightings w_j^k"; docs/algorithms.md#sec-6.3 step 1, docs/algorithms.md#sec-8.1 step 1,
+docs/algorithms.md#sec-9 item 5).
 
 The paper does not give the kernel. The default is a Gaussian on box-normalised contexts c^, the
 usual choice in locally weighted regression (Atkeson, paper ref. 9)::
@@ -9,8 +10,9 @@ usual choice in locally weighted regression (Atkeson, paper ref. 9)::
 
 for all Q queries at once: the squared distances are one GEMM expansion (Q, n), everything stays in
 the log domain so that far queries, whose raw w all underflow, still get a normalised q. The
-bandwidth h_j adapts per query (Sec. 6.3): start at h0, widen by a factor while ESS_q,j is below
-its target (at most a few times, h <= h_max); only the rows that widen are renormalised.
+bandwidth h_j adapts per query (docs/algorithms.md#sec-6.3): start at h0, widen by a factor while
+ESS_q,j is below its target (at most a few times, h <= h_max); only the rows that widen are
+renormalised.
 """
 
 from __future__ import annotations
@@ -26,23 +28,28 @@ from npss.samples import Array
 
 @dataclass(frozen=True)
 class LocalityConfig:
-    """Locality kernel and adaptive bandwidth (spec Sec. 6.3 step 1 and Sec. 10)."""
+    """Locality kernel and adaptive bandwidth (docs/algorithms.md#sec-6.3 step 1 and
+    docs/algorithms.md#sec-10)."""
 
     bandwidth: float = 0.15
     """h0, the Gaussian locality bandwidth per context dimension in box units. Default (not from
-    the paper): an interior query then has ESS_q ~ 450 at n = 3000, d_c = 3 (spec Sec. 6.3)."""
+    the paper): an interior query then has ESS_q ~ 450 at n = 3000, d_c = 3
+    (docs/algorithms.md#sec-6.3)."""
     adapt_bandwidth: bool = True
     """Widen h per query until ESS_q reaches its target. Default (not from the paper): corner
-    queries have ~1/8 of the interior ESS_q and would otherwise collapse (spec Sec. 6.3)."""
+    queries have ~1/8 of the interior ESS_q and would otherwise collapse
+    (docs/algorithms.md#sec-6.3)."""
     bandwidth_growth: float = 1.2
-    """Factor by which h widens per step. Default (not from the paper), spec Sec. 6.3."""
+    """Factor by which h widens per step. Default (not from the paper),
+    docs/algorithms.md#sec-6.3."""
     bandwidth_max_widenings: int = 5
-    """At most this many widening steps per query. Default (not from the paper), spec Sec. 6.3."""
+    """At most this many widening steps per query. Default (not from the paper),
+    docs/algorithms.md#sec-6.3."""
     bandwidth_max: float = 0.5
     """Upper limit of h in box units. Default (not from the paper): keeps the fit local."""
     min_ess_q_per_dim: float = 4.0
     """Target ESS_q >= min_ess_q_per_dim * D (120 for D = 30). Default (not from the paper):
-    enough neighbours for a D-dimensional covariance (spec Sec. 6.3)."""
+    enough neighbours for a D-dimensional covariance (docs/algorithms.md#sec-6.3)."""
 
     def __post_init__(self) -> None:
         positive = ("bandwidth", "bandwidth_max", "min_ess_q_per_dim")
@@ -111,7 +118,8 @@ def adaptive_locality(
     queries: Array, contexts: Array, config: LocalityConfig, min_ess: float
 ) -> Locality:
     """Locality of box-normalised queries (Q, d_c) over box-normalised contexts (n, d_c), with the
-    bandwidth widened per query until ESS_q >= min_ess (spec Sec. 6.3), when adaptation is on."""
+    bandwidth widened per query until ESS_q >= min_ess (docs/algorithms.md#sec-6.3), when adaptation
+    is on."""
     distances = squared_distances(queries, contexts)
     bandwidth = np.full(queries.shape[0], float(config.bandwidth))
     widenings = np.zeros(queries.shape[0], dtype=np.int64)
@@ -134,8 +142,8 @@ UNDERFLOW = 1e-250
 
 
 def reweight(locality: Locality, log_d: Array) -> tuple[Array, Array, Array]:
-    """Hybrid weights u_j = q_j d / sum_i q_ji d_i (spec Sec. 7) from the global weights given as
-    log d (n,) (finite): (u (Q, n), KL(u_j || q_j) (Q,), ESS_u (Q,)).
+    """Hybrid weights u_j = q_j d / sum_i q_ji d_i (docs/algorithms.md#sec-7) from the global
+    weights given as log d (n,) (finite): (u (Q, n), KL(u_j || q_j) (Q,), ESS_u (Q,)).
 
     q is already normalised, so the product is formed directly and KL = u.log d - log(q.d) is one
     matrix-vector product; only rows whose sum underflows (every neighbour has a negligible
