@@ -5,7 +5,8 @@ class is needed, so ``import npss`` stays cheap. Other packages add tasks and le
 editing npss through the entry-point groups ``npss.tasks`` and ``npss.learners``
 (``name = "package.module:Class"``, see the README). Every task and learner is configured by a
 frozen dataclass ``Config``; :func:`make_config` builds one from user options and names unknown
-keys with the prefix the user typed (``task.`` or ``learner.``).
+keys with the prefix the user typed (``task.`` or ``learner.``) and refuses non-finite numbers
+(:func:`npss.validation.check_finite`) before the dataclass checks its ranges.
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ import dataclasses
 from importlib import import_module
 from importlib.metadata import entry_points
 from typing import TYPE_CHECKING, Any
+
+from npss.validation import check_finite
 
 if TYPE_CHECKING:
     from npss.learners.base import Learner
@@ -71,6 +74,7 @@ def make_config(cls: type, overrides: dict[str, Any], what: str) -> Any:
     if unknown:
         names = ", ".join(f"{what}.{key}" for key in unknown)
         raise ValueError(f"unknown option {names}; allowed: {', '.join(sorted(fields))}")
+    check_finite(overrides, what)
     return cls(**overrides)
 
 

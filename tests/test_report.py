@@ -379,3 +379,59 @@ def test_cartpole_report_has_no_detail_columns(tmp_path: Path) -> None:
     lines = (tmp_path / "report" / "summary.md").read_text().splitlines()
     header = next(line for line in lines if line.startswith("| task"))
     assert "success" not in header and "distance" not in header
+
+
+def _hostile(folder: Path, damage: str) -> None:
+    csv_path, mcap_path = folder / "iterations.csv", folder / "log.mcap"
+    text = csv_path.read_text()
+    header, first, *rest = text.splitlines(keepends=True)
+    if damage == "truncated csv":
+        csv_path.write_text(text[: len(text) // 2])
+    elif damage == "garbage csv":
+        csv_path.write_bytes(bytes(range(256)) * 8)
+    elif damage == "missing column":
+        csv_path.write_text(text.replace("mean_return", "mean_retrun", 1))
+    elif damage == "extra column":
+        csv_path.write_text(header + first.rstrip("\n") + ",1,2\n" + "".join(rest))
+    elif damage in ("non-numeric", "nan", "inf"):
+        cells = first.rstrip("\n").split(",")
+        column = header.rstrip("\n").split(",").index("mean_return")
+        cells[column] = {"non-numeric": "abc", "nan": "nan", "inf": "inf"}[damage]
+        csv_path.write_text(header + ",".join(cells) + "\n" + "".join(rest))
+    elif damage in ("truncated mcap", "garbage mcap"):
+        csv_path.unlink()
+        data = mcap_path.read_bytes()
+        mcap_path.write_bytes(data[: len(data) // 3] if damage == "truncated mcap"
+                              else bytes(reversed(data)))
+    elif damage == "another tool":
+        for p in folder.iterdir():
+            p.unlink() if p.is_file() else shutil.rmtree(p)
+        (folder / "iterations.csv").write_text("epoch,loss\n1,0.5\n")
+        (folder / "config.yaml").write_text("model: resnet\nlr: 0.1\n")
+
+
+@pytest.mark.parametrize("damage", [
+    "truncated csv", "garbage csv", "missing column", "extra column", "non-numeric", "nan", "inf",
+    "truncated mcap", "garbage mcap", "another tool"])
+def test_hostile_logs_give_one_line_and_exit_2_or_a_report_naming_the_run(
+    damage: str, sweep: Path, tmp_path: Path
+) -> None:
+    folder = copy_run(sweep, tmp_path / "run")
+    _hostile(folder, damage)
+    result = cli(str(folder), "--out", str(tmp_path / "out"))
+    assert "Traceback" not in result.stderr
+    if result.returncode == 2:
+        lines = result.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("npss-report: error: ")
+        assert str(folder) in lines[0] or str(folder.resolve()) in lines[0]
+        assert not (tmp_path / "out").exists()
+    else:
+        assert result.returncode == 0, result.stderr
+        assert damage in ("truncated csv", "extra column", "truncated mcap")
+        assert str(folder.name) in result.stderr  # the damaged run is named in a warning
+        assert (tmp_path / "out" / "summary.csv").exists()
+
+
+def test_non_finite_band_is_refused(sweep: Path, tmp_path: Path) -> None:
+    result = cli(str(sweep), "--band", "inf", "--out", str(tmp_path / "out"))
+    assert result.returncode == 2 and result.stderr.count("\n") == 1

@@ -90,7 +90,9 @@ def test_sigkill_of_parallel_run_then_resume_is_identical(tmp_path: Path, refere
     assert_same_run(out, reference)
 
 
-def test_resuming_a_finished_run_does_nothing(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_resuming_a_finished_run_does_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     out = run(tiny_config(), tmp_path / "run")
     before = (out / "iterations.csv").read_bytes()
     resume(out)
@@ -106,7 +108,9 @@ def test_resuming_with_a_changed_config_is_refused(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("fault", ["nan", "inf", "raise"])
-def test_faulty_task_stops_naming_the_episode_and_keeps_the_logs(tmp_path: Path, fault: str) -> None:
+def test_faulty_task_stops_naming_the_episode_and_keeps_the_logs(
+    tmp_path: Path, fault: str
+) -> None:
     config = tiny_config(task="faulty_quadratic", task_options={"fault": fault,
                                                                 "fault_after": 0.9})
     with pytest.raises(TaskFailure) as info:
@@ -129,7 +133,9 @@ def test_faulty_episodes_can_be_dropped_and_counted(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_sigint_stops_cleanly_and_prints_the_resume_command(tmp_path: Path, reference: Path) -> None:
+def test_sigint_stops_cleanly_and_prints_the_resume_command(
+    tmp_path: Path, reference: Path
+) -> None:
     out = tmp_path / "run"
     process = start("run", out, slow_config(), stderr=subprocess.PIPE)
     wait_for_rows(out, 12)
@@ -143,7 +149,9 @@ def test_sigint_stops_cleanly_and_prints_the_resume_command(tmp_path: Path, refe
 
 
 @pytest.mark.slow
-def test_full_disk_while_writing_keeps_the_checkpoint_usable(tmp_path: Path, reference: Path) -> None:
+def test_full_disk_while_writing_keeps_the_checkpoint_usable(
+    tmp_path: Path, reference: Path
+) -> None:
     out = tmp_path / "run"
     limit = 15_000  # bytes: iterations.csv outgrows it after about 20 iterations
 
@@ -160,3 +168,212 @@ def test_full_disk_while_writing_keeps_the_checkpoint_usable(tmp_path: Path, ref
     resumed = start("resume", out, slow_config())
     assert resumed.wait(timeout=120) == 0
     assert_same_run(out, reference)
+
+
+# -- data-only checkpoints: crafted, damaged and foreign files -----------------------------------
+def npss_resume(out: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "npss.cli.run", f"resume={out}", "progress=false"],
+                          capture_output=True, text=True, timeout=120, cwd=out.parent)
+
+
+def snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file()}
+
+
+def assert_one_line_refusal(process: subprocess.CompletedProcess, *words: str) -> None:
+    assert process.returncode == 2, process.stderr
+    lines = process.stderr.strip().splitlines()
+    assert len(lines) == 1, process.stderr
+    assert "Traceback" not in process.stderr
+    assert lines[0].startswith("npss-run: error: ")
+    for word in words:
+        assert word in lines[0]
+
+
+@pytest.fixture(scope="module")
+def tiny_reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return run(tiny_config(), tmp_path_factory.mktemp("tiny") / "run")
+
+
+def copy_run(source: Path, tmp_path: Path) -> Path:
+    import shutil
+
+    return Path(shutil.copytree(source, tmp_path / "run"))
+
+
+class _RunsCode:
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self) -> tuple:
+        return (os.system, (f"touch {self.marker}",))
+
+
+@pytest.mark.parametrize("name", ["trial_001.npz", "trial_001.pkl"])
+def test_crafted_pickle_at_the_checkpoint_path_runs_no_code(
+    tmp_path: Path, tiny_reference: Path, name: str
+) -> None:
+    import pickle
+
+    out = copy_run(tiny_reference, tmp_path)
+    marker = tmp_path / "code-was-run"
+    crafted = pickle.dumps(_RunsCode(marker))
+    (out / "checkpoints" / name).write_bytes(crafted)
+    if name.endswith(".npz"):
+        (out / "checkpoints" / "trial_001.prev.npz").write_bytes(crafted)
+    before = snapshot(out)
+    process = npss_resume(out)
+    assert_one_line_refusal(process, "trial_001")
+    assert not marker.exists()
+    assert snapshot(out) == before
+
+
+def test_truncated_newest_checkpoint_resumes_from_the_previous_identically(
+    tmp_path: Path, tiny_reference: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = copy_run(tiny_reference, tmp_path)
+    newest = out / "checkpoints" / "trial_001.npz"
+    newest.write_bytes(newest.read_bytes()[: newest.stat().st_size // 2])
+    resume(out, progress=False)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "trial_001.npz" in err[0] and "previous checkpoint" in err[0]
+    assert_tiny_same_run(out, tiny_reference)
+    # the recomputed iteration is checkpointed again, with a usable previous generation
+    assert "already finished" in npss_resume(out).stderr
+
+
+def assert_tiny_same_run(resumed: Path, reference: Path) -> None:
+    np.testing.assert_equal(results(resumed).to_numpy(), results(reference).to_numpy())
+    messages, _, complete = read_mcap(resumed / "log.mcap")
+    expected, _, _ = read_mcap(reference / "log.mcap")
+    assert complete
+    assert len(messages["/iterations"]) == len(expected["/iterations"])
+    assert len(messages["/trials"]) == len(expected["/trials"])
+
+
+def test_truncated_newest_checkpoint_of_an_unfinished_run(tmp_path: Path) -> None:
+    """A run killed mid-way whose newest checkpoint is torn finishes like an uninterrupted run."""
+    reference = run(tiny_config(trials=1), tmp_path / "reference")
+    out = tmp_path / "partial"
+    short = tiny_config(trials=1)
+    run(RunConfig.from_dict({**short.as_dict(), "schedule": {**short.as_dict()["schedule"],
+                                                            "iterations": 2}}), out)
+    (out / "config.yaml").write_bytes((reference / "config.yaml").read_bytes())
+    # the checkpoints of the shorter run recorded its config: rewrite them as this run's own
+    from npss.experiment.checkpoint import config_digest, read_checkpoint, save_checkpoint
+
+    digest = config_digest((out / "config.yaml").read_text(encoding="utf-8"))
+    for name in ("trial_000.prev.npz", "trial_000.npz"):
+        state = read_checkpoint(out / "checkpoints" / name, 0, tiny_config(trials=1))
+        save_checkpoint(out, 0, state, digest)
+    newest = out / "checkpoints" / "trial_000.npz"
+    newest.write_bytes(newest.read_bytes()[:100])
+    resume(out, progress=False)
+    assert_tiny_same_run(out, reference)
+
+
+def test_both_checkpoints_damaged_exit_2_and_the_folder_is_unchanged(
+    tmp_path: Path, tiny_reference: Path
+) -> None:
+    out = copy_run(tiny_reference, tmp_path)
+    newest, previous = (out / "checkpoints" / n for n in ("trial_001.npz", "trial_001.prev.npz"))
+    newest.write_bytes(newest.read_bytes()[:-10])
+    data = bytearray(previous.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    previous.write_bytes(bytes(data))
+    before = snapshot(out)
+    process = npss_resume(out)
+    assert_one_line_refusal(process, "trial_001.npz", "trial 1")
+    assert snapshot(out) == before
+
+
+def test_a_hand_edited_config_yaml_is_refused(tmp_path: Path, tiny_reference: Path) -> None:
+    out = copy_run(tiny_reference, tmp_path)
+    config = out / "config.yaml"
+    config.write_text(config.read_text().replace("seed: 0", "seed: 7"))
+    before = snapshot(out)
+    assert_one_line_refusal(npss_resume(out), "config.yaml", "edited by hand")
+    config.write_text("task: [unclosed\n")
+    assert_one_line_refusal(npss_resume(out), "config.yaml", "cannot be read")
+    config.write_text("task: quadratic\nlearner: memory\nfrom_a_newer_npss: 1\n")
+    assert_one_line_refusal(npss_resume(out), "unknown keys", "another npss version")
+    assert {k: v for k, v in snapshot(out).items() if k != "config.yaml"} == {
+        k: v for k, v in before.items() if k != "config.yaml"}
+
+
+def test_old_pickle_checkpoints_are_refused_with_the_way_out(
+    tmp_path: Path, tiny_reference: Path
+) -> None:
+    out = copy_run(tiny_reference, tmp_path)
+    for p in (out / "checkpoints").iterdir():
+        p.unlink()
+    (out / "checkpoints" / "trial_000.pkl").write_bytes(b"\x80\x05N.")
+    assert_one_line_refusal(npss_resume(out), "trial_000.pkl", "afresh")
+
+
+def test_a_checkpoint_of_another_format_is_refused(tmp_path: Path, tiny_reference: Path) -> None:
+    import npss.experiment.checkpoint as checkpoint
+
+    out = copy_run(tiny_reference, tmp_path)
+    state = checkpoint.read_checkpoint(out / "checkpoints" / "trial_000.npz", 0, tiny_config())
+    original = checkpoint.FORMAT_VERSION
+    try:
+        checkpoint.FORMAT_VERSION = 99
+        checkpoint.save_checkpoint(out, 0, state)
+        checkpoint.save_checkpoint(out, 0, state)
+    finally:
+        checkpoint.FORMAT_VERSION = original
+    assert_one_line_refusal(npss_resume(out), "format 99")
+
+
+@pytest.mark.parametrize("damage", [
+    "shape", "dtype", "nan", "iteration", "trial", "rng", "learner", "too_many", "stats"])
+def test_a_checkpoint_with_a_valid_checksum_but_impossible_content_is_refused(
+    tmp_path: Path, tiny_reference: Path, damage: str
+) -> None:
+    """Validation does not trust the checksum: every field is checked against the config."""
+    from npss.experiment.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
+
+    config = tiny_config(learner="hybrid")
+    out = run(config, tmp_path / "run")
+    path = out / "checkpoints" / "trial_000.npz"
+    state = read_checkpoint(path, 0, config)
+    memory = dict(state["memory"])
+    if damage == "shape":
+        memory["thetas"] = memory["thetas"][:, :-1]
+    elif damage == "dtype":
+        memory["returns"] = memory["returns"].astype(np.float32)
+    elif damage == "nan":
+        memory["covariances"] = np.where(True, np.nan, memory["covariances"])
+    elif damage == "too_many":
+        memory = {k: np.concatenate([v, v]) for k, v in memory.items()}
+    state = {**state, "memory": memory}
+    if damage == "iteration":
+        state["iteration"] = 99
+    elif damage == "trial":
+        state["trial"] = 1
+    elif damage == "rng":
+        state["rngs"] = {**state["rngs"], "exploration": {
+            **state["rngs"]["exploration"], "bit_generator": "MT19937"}}
+    elif damage == "learner":
+        state["learner"] = {**state["learner"], "global_eta": np.inf}
+    elif damage == "stats":
+        state["stats"] = {**state["stats"], "rollouts": 10**9}
+    if damage == "dtype":  # save_checkpoint writes float64: write the archive by hand
+        import json
+
+        import npss.experiment.checkpoint as ck
+
+        with np.load(path, allow_pickle=False) as archive:
+            arrays = {k: archive[k] for k in ck.ARRAYS}
+            meta = json.loads(archive["meta"].tobytes())
+        arrays["returns"] = arrays["returns"].astype(np.float32)
+        meta["checksum"] = ck._checksum(meta, arrays)
+        text = json.dumps(meta).encode()
+        with open(path, "wb") as f:
+            np.savez(f, meta=np.frombuffer(text, np.uint8), **arrays)
+    else:
+        save_checkpoint(out, 0, state)
+    with pytest.raises(CheckpointError):
+        read_checkpoint(path, 0, config)

@@ -9,6 +9,7 @@ rows and re-computes them, which gives the same numbers because every random str
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import multiprocessing
 import os
@@ -21,7 +22,14 @@ from typing import Any
 
 import yaml
 
-from npss.experiment.checkpoint import load_checkpoint, save_checkpoint
+from npss.experiment.checkpoint import (
+    CheckpointError,
+    checkpoint_path,
+    config_digest,
+    legacy_checkpoints,
+    load_checkpoint,
+    save_checkpoint,
+)
 from npss.experiment.config import NON_RESULT_KEYS, RunConfig
 from npss.experiment.runlog import CSV_NAME, MCAP_NAME, RunLog, read_mcap
 from npss.experiment.trial import Step, TaskFailure, columns, run_trial
@@ -31,6 +39,13 @@ CONFIG_NAME = "config.yaml"
 
 class RunError(RuntimeError):
     """A run could not start or continue; the message says why (shown as one line)."""
+
+
+class UnusableRunFolder(RunError):
+    """The run folder cannot be continued as it is (a damaged or foreign checkpoint or
+    config.yaml); nothing in it was changed. The CLI exits with code 2."""
+
+    exit_code = 2
 
 
 class RunInterrupted(RunError):
@@ -66,7 +81,7 @@ def resume(
             raise RunError(f"cannot resume {out_dir} with a changed config: {differences}")
         stored = RunConfig.from_dict({**stored.as_dict(), "jobs": config.jobs,
                                       "progress": config.progress})
-    states = {t: load_checkpoint(out_dir, t) for t in range(stored.trials)}
+    states, fallbacks = _load_states(out_dir, stored)
     last = stored.schedule.iterations
     if all(s is not None and s["iteration"] == last for s in states.values()):
         print(f"npss: {out_dir} is already finished ({stored.trials} trials x {last} "
@@ -74,16 +89,59 @@ def resume(
         return out_dir
     done = {t: (-1 if s is None else s["iteration"]) for t, s in states.items()}
     replay = _records_until(out_dir, done, last)
+    for trial in fallbacks:  # the unusable newest generation must not become the previous one
+        bad = checkpoint_path(out_dir, trial)
+        os.replace(bad, bad.with_name(bad.name + ".unusable"))
     _execute(stored, out_dir, states, replay=replay, progress=progress)
     return out_dir
 
 
+def _load_states(
+    out_dir: Path, config: RunConfig
+) -> tuple[dict[int, dict[str, Any] | None], list[int]]:
+    """Every trial's validated checkpoint state, and the trials whose newest checkpoint was
+    unusable (they continue from the previous one; one line each says so)."""
+    legacy = legacy_checkpoints(out_dir)
+    if legacy:
+        raise UnusableRunFolder(
+            f"{legacy[0]} is a pickle checkpoint of an older npss; pickles are never loaded "
+            f"(they can run code). Start the run afresh in a new folder, or delete {out_dir}")
+    digest = config_digest((out_dir / CONFIG_NAME).read_text(encoding="utf-8"))
+    states: dict[int, dict[str, Any] | None] = {}
+    fallbacks: list[int] = []
+    for trial in range(config.trials):
+        try:
+            states[trial], note = load_checkpoint(out_dir, trial, config, digest)
+        except CheckpointError as error:
+            raise UnusableRunFolder(str(error)) from None
+        if note is not None:
+            print(f"npss: {note}", file=sys.stderr)
+            fallbacks.append(trial)
+    return states, fallbacks
+
+
 def load_config(out_dir: Path) -> RunConfig:
+    """The validated RunConfig of a run folder (UnusableRunFolder if it cannot be used)."""
     path = Path(out_dir) / CONFIG_NAME
-    if not path.exists():
-        raise RunError(f"{out_dir} is not an npss run folder (no {CONFIG_NAME})")
-    with open(path, encoding="utf-8") as f:
-        return RunConfig.from_dict(yaml.safe_load(f))
+    if not path.is_file():
+        raise UnusableRunFolder(f"{out_dir} is not an npss run folder (no {CONFIG_NAME})")
+    refusal = ("; it was edited by hand or written by another npss version. Restore it, or "
+               "start the run afresh in a new folder")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as error:
+        first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise UnusableRunFolder(f"{path} cannot be read ({first}){refusal}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("schedule", {}), dict):
+        raise UnusableRunFolder(f"{path} is not an npss run configuration{refusal}")
+    known = {f.name for f in dataclasses.fields(RunConfig)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise UnusableRunFolder(f"{path} has unknown keys {unknown}{refusal}")
+    try:
+        return RunConfig.from_dict(data)
+    except (TypeError, ValueError) as error:
+        raise UnusableRunFolder(f"{path}: {error}{refusal}") from None
 
 
 def config_differences(old: RunConfig, new: RunConfig) -> str:
@@ -150,6 +208,7 @@ def _execute(
     from tqdm import tqdm
 
     config_yaml = (out_dir / CONFIG_NAME).read_text(encoding="utf-8")
+    digest = config_digest(config_yaml)
     total = config.trials * (config.schedule.iterations + 1)
     finished = sum(0 if s is None else s["iteration"] + 1 for s in states.values())
     show = config.progress if progress is None else progress
@@ -174,7 +233,7 @@ def _execute(
             log.flush()
             if (step.summary is not None
                     or step.row["iteration"] % config.checkpoint_every == 0):
-                save_checkpoint(out_dir, step.trial, step.state)
+                save_checkpoint(out_dir, step.trial, step.state, digest)
             bar.update(1)
             bar.set_postfix(trial=step.trial, it=int(step.row["iteration"]),
                             mean=f"{step.row['mean_return']:.4g}",
@@ -292,5 +351,5 @@ def _parallel_steps(
             process.join()
 
 
-__all__ = ["CONFIG_NAME", "RunError", "RunInterrupted", "config_differences", "load_config",
-           "resume", "run"]
+__all__ = ["CONFIG_NAME", "RunError", "RunInterrupted", "UnusableRunFolder", "config_differences",
+           "load_config", "resume", "run"]

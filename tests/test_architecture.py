@@ -1,0 +1,113 @@
+"""The layout as a checked property: no import cycle among npss's modules, and every reference
+from a docstring into docs/ points at a section that exists."""
+
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+#: Source folder -> the package name it is installed as.
+SOURCES = {"npss": "npss", "tasks": "npss.tasks", "cli": "npss.cli"}
+
+
+def _modules() -> dict[str, Path]:
+    modules = {}
+    for folder, package in SOURCES.items():
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            parts = list(path.relative_to(ROOT / folder).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            modules[".".join([package, *parts])] = path
+    return modules
+
+
+def _is_type_checking(node: ast.AST) -> bool:
+    return isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test)
+
+
+def _imports(path: Path, name: str, known: set[str]) -> set[str]:
+    """npss modules imported anywhere in the file (functions included; TYPE_CHECKING blocks,
+    which never run, excluded)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    found: set[str] = set()
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+
+    def visit(node: ast.AST) -> None:
+        if _is_type_checking(node):
+            return
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                base = ".".join(package.split(".")[: len(package.split(".")) - node.level + 1]
+                                + ([base] if base else []))
+            found.add(base)
+            found.update(f"{base}.{alias.name}" for alias in node.names)
+        for child in ast.iter_child_nodes(node):
+            visit(child)
+
+    visit(tree)
+    return {m for m in found if m in known and m != name}
+
+
+def test_no_import_cycle_among_the_packages_modules() -> None:
+    modules = _modules()
+    graph = {name: _imports(path, name, set(modules)) for name, path in modules.items()}
+    assert len(graph) > 30 and graph["npss.learners.memory"]  # the walk found the code
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(node: str) -> None:
+        state[node] = 1
+        stack.append(node)
+        for nxt in sorted(graph[node]):
+            if state.get(nxt) == 1:
+                cycle = stack[stack.index(nxt):] + [nxt]
+                raise AssertionError("import cycle: " + " -> ".join(cycle))
+            if nxt not in state:
+                visit(nxt)
+        stack.pop()
+        state[node] = 2
+
+    for node in sorted(graph):
+        if node not in state:
+            visit(node)
+
+
+def slug(heading: str) -> str:
+    """GitHub's anchor of a markdown heading: lower case, punctuation dropped, spaces -> '-'."""
+    text = re.sub(r"[^\w\- ]", "", heading.strip().lower())
+    return text.replace(" ", "-")
+
+
+def anchors(doc: Path) -> set[str]:
+    """The heading slugs of ``doc`` and its explicit anchors (<a id="sec-6.3"></a>)."""
+    text = doc.read_text(encoding="utf-8")
+    return ({slug(line.lstrip("#")) for line in text.splitlines() if line.startswith("#")}
+            | set(re.findall(r'<a id="([^"]+)"></a>', text)))
+
+
+REFERENCE = re.compile(r"docs/([\w\-]+\.md)(?:#([\w\-.]*\w))?")
+
+
+def test_every_docs_reference_points_at_an_existing_section() -> None:
+    references = []
+    for path in [*_modules().values(), *sorted((ROOT / "tests").glob("*.py"))]:
+        for match in REFERENCE.finditer(path.read_text(encoding="utf-8")):
+            references.append((path.relative_to(ROOT), match.group(1), match.group(2)))
+    assert len(references) > 20  # the code does cite the docs
+    for where, doc, anchor in references:
+        target = ROOT / "docs" / doc
+        assert target.is_file(), f"{where}: docs/{doc} does not exist"
+        if anchor:
+            assert anchor in anchors(target), f"{where}: no section #{anchor} in docs/{doc}"
+
+
+def test_no_reference_to_documents_outside_the_repository() -> None:
+    pattern = re.compile(r"spec (algorithms|tasks|engineering)|spec(?:'s)? Sec\.|shared/|/work/")
+    for path in _modules().values():
+        text = path.read_text(encoding="utf-8")
+        assert not pattern.search(text), f"{path.relative_to(ROOT)}: {pattern.search(text)[0]}"
