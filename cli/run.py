@@ -56,10 +56,12 @@ def _hydra_main() -> None:
     import hydra
 
     @hydra.main(version_base="1.3", config_path="pkg://npss.conf", config_name="config")
-    def entry(cfg: Any) -> None:
+    def entry(cfg: Any) -> float:
+        """One job; returns its objective (``objective=``) for a sweeper such as Optuna's."""
         from hydra.core.hydra_config import HydraConfig
 
         from npss.experiment.config import from_hydra
+        from npss.experiment.objective import write_objective
         from npss.experiment.runner import RunError, resume, run
         from npss.experiment.trial import TaskFailure
 
@@ -78,6 +80,7 @@ def _hydra_main() -> None:
                 print(f"npss-run: error in job [{overrides}]: {error}", file=sys.stderr)
                 raise
             _fail(str(error), getattr(error, "exit_code", 1))
+        return write_objective(out_dir, cfg.objective)
 
     entry()
 
@@ -172,13 +175,17 @@ def compose_run_config(overrides: list[str]) -> Any:
     from omegaconf.errors import OmegaConfBaseException
 
     from npss.experiment.config import from_hydra
+    from npss.experiment.objective import check_objective
+    from npss.registry import task_class
 
     overrides = [o for o in overrides if not o.lstrip("+~").startswith("hydra")]
     GlobalHydra.instance().clear()
     try:
         with initialize_config_module(config_module="npss.conf", version_base="1.3"):
             cfg = compose(config_name="config", overrides=overrides)
-        return from_hydra(cfg)
+        config = from_hydra(cfg)
+        check_objective(cfg.objective, task_class(config.task).detail_names)
+        return config
     except (HydraException, OmegaConfBaseException) as error:
         raise ConfigError(_describe(error)) from None
     except (ValueError, TypeError) as error:

@@ -16,6 +16,7 @@ checkpoint_every: 1
 on_bad_return: stop
 progress: true
 resume: null
+objective: final_eval_return
 
 hydra:
   run:

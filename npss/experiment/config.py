@@ -19,7 +19,7 @@ from typing import Any, Optional, get_type_hints
 from npss.registry import LEARNERS, TASKS, learner_class, make_config, task_class
 
 #: Keys that may differ between a run and its resumption: they do not change results.
-NON_RESULT_KEYS = ("jobs", "progress", "resume")
+NON_RESULT_KEYS = ("jobs", "progress", "resume", "objective")
 
 
 @dataclass(frozen=True)
@@ -156,12 +156,14 @@ ScheduleSchema = mutable_schema(Schedule, "ScheduleSchema", [])
 
 
 #: The composed configuration of npss-run (conf/config.yaml): RunConfig's top-level keys, with
-#: the learner and task as config-group nodes and ``resume`` for the CLI.
+#: the learner and task as config-group nodes, ``resume`` and ``objective`` (the value a job
+#: returns to a sweeper, :mod:`npss.experiment.objective`) for the CLI.
 RunSchema = mutable_schema(
     RunConfig, "RunSchema",
     [("learner", Any, field(default=None)), ("task", Any, field(default=None)),
      ("schedule", ScheduleSchema, field(default_factory=ScheduleSchema)),
-     ("resume", Optional[str], field(default=None))],
+     ("resume", Optional[str], field(default=None)),
+     ("objective", str, field(default="final_eval_return"))],
     exclude=("task", "learner", "task_options", "learner_options", "schedule"),
 )
 
@@ -193,6 +195,7 @@ def from_hydra(cfg: Any) -> RunConfig:
     assert isinstance(data, dict)
     data.pop("hydra", None)
     data.pop("resume", None)
+    data.pop("objective", None)
     task = dict(data.pop("task"))
     learner = dict(data.pop("learner"))
     return RunConfig(

@@ -1,0 +1,94 @@
+"""The job's scalar objective (npss.experiment.objective) and the Optuna sweeper presets."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from conftest import TINY
+from npss.experiment.config import RunConfig
+from npss.experiment.objective import OBJECTIVES, check_objective, objective_value, write_objective
+from npss.experiment.runner import run
+
+
+@pytest.fixture(scope="module")
+def quadratic_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    config = RunConfig(task="quadratic", learner="memory", schedule=TINY, trials=2,
+                       progress=False)
+    return run(config, tmp_path_factory.mktemp("run") / "run")
+
+
+def test_objectives_equal_pandas_on_the_csv(quadratic_run: Path) -> None:
+    df = pd.read_csv(quadratic_run / "iterations.csv")
+    last = df[df.iteration == df.iteration.max()]
+    expected = {
+        "final_eval_return": last.eval_return.mean(),
+        "final_return": last.mean_return.mean(),
+        "mean_eval_return": df[df.iteration >= 1].groupby("trial").eval_return.mean().mean(),
+        "final_eval_distance": last.eval_distance_mean.mean(),
+    }
+    for name, value in expected.items():
+        got, trials = objective_value(quadratic_run, name)
+        assert trials == 2
+        np.testing.assert_allclose(got, value, rtol=1e-12, err_msg=name)
+
+
+def test_the_objective_is_written_into_the_run_folder(quadratic_run: Path) -> None:
+    value = write_objective(quadratic_run, "final_return")
+    record = json.loads((quadratic_run / "objective.json").read_text())
+    assert record == {"objective": "final_return", "value": value, "direction": "maximize",
+                      "trials": 2}
+
+
+def test_unknown_or_unavailable_objectives_are_refused() -> None:
+    with pytest.raises(ValueError, match="objective must be one of"):
+        check_objective("best", ("steps",))
+    with pytest.raises(ValueError, match="needs the task detail 'distance'"):
+        check_objective("final_eval_distance", ("steps",))
+    check_objective("final_eval_success", ("steps", "distance", "success"))
+    assert {o.direction for o in OBJECTIVES.values()} == {"maximize", "minimize"}
+
+
+def npss_run(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "npss.cli.run", *args], cwd=cwd, capture_output=True, text=True,
+        env={**os.environ, "NPSS_RESULTS": str(cwd / "results")}, timeout=600)
+
+
+def test_a_bad_objective_stops_the_cli_before_any_folder(tmp_path: Path) -> None:
+    result = npss_run("task=cartpole", "objective=final_eval_distance", cwd=tmp_path)
+    assert result.returncode == 2
+    assert result.stderr.strip().count("\n") == 0 and "objective=" in result.stderr
+    assert not (tmp_path / "results").exists()
+
+
+@pytest.mark.skipif(importlib.util.find_spec("hydra_plugins.hydra_optuna_sweeper") is None,
+                    reason="the optuna extra is not installed (pip install 'npss[optuna]')")
+def test_the_tpe_preset_is_reproducible(tmp_path: Path) -> None:
+    results = []
+    for attempt in ("a", "b"):
+        folder = tmp_path / attempt
+        folder.mkdir()
+        result = npss_run("-m", "hydra/sweeper=tpe", "hydra.sweeper.n_trials=3",
+                          "learner=hybrid", "task=quadratic", "schedule=smoke", "trials=1",
+                          "progress=false", f"hydra.sweep.dir={folder / 'sweep'}", cwd=folder)
+        assert result.returncode == 0, result.stderr
+        best = yaml.safe_load((folder / "sweep" / "optimization_results.yaml").read_text())
+        jobs = sorted((folder / "sweep").glob("*/objective.json"))
+        assert len(jobs) == 3
+        values = [json.loads(p.read_text())["value"] for p in jobs]
+        configs = [yaml.safe_load((p.parent / "config.yaml").read_text())["learner_options"]
+                   for p in jobs]
+        results.append((best, values, [(c["epsilon"], c["gamma_per_dim"], c["bandwidth"])
+                                       for c in configs]))
+        assert best["best_value"] == max(values)
+    assert results[0] == results[1]  # same seed, same trials, same numbers
