@@ -9,6 +9,7 @@ defaults:
   - _self_
 
 trials: 5
+trial_ids: null
 seed: 0
 jobs: 1
 log_episodes: true

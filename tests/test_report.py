@@ -215,7 +215,7 @@ def test_truncated_mcap_contributes_its_finished_iterations(sweep: Path, tmp_pat
 def test_several_runs_of_one_learner_are_pooled_as_trials(sweep: Path, tmp_path: Path) -> None:
     first, second = copy_run(sweep, tmp_path / "a"), copy_run(sweep, tmp_path / "b")
     df, warnings = load_runs([first, second])
-    assert any("same configuration and seed" in w for w in warnings)
+    assert any("repeat the same numbers" in w for w in warnings)
     summary = summarize(df)
     assert (summary.runs[0], summary.trials[0]) == (2, 4)
     np.testing.assert_allclose(summary.wall_time_s[0],

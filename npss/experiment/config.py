@@ -69,6 +69,10 @@ class RunConfig:
     """The sample schedule."""
     trials: int = 5
     """Independent trials; trial t uses the random streams SeedSequence(seed, spawn_key=(0, t))."""
+    trial_ids: Optional[list[int]] = None
+    """Run only these of the ``trials`` trials (null: all). Trial t draws from the same streams
+    as in the full run, so a sweep over learner x trial_ids=[t] gives exactly the numbers of the
+    full runs, split into balanced jobs; npss-report pools the runs as trials."""
     seed: int = 0
     """Base seed of every random stream of the run."""
     jobs: int = 1
@@ -92,6 +96,13 @@ class RunConfig:
             value = getattr(self, key)
             if not isinstance(value, int) or isinstance(value, bool) or value < low:
                 raise ValueError(f"{key} must be an integer >= {low}, got {value!r}")
+        if self.trial_ids is not None:
+            ids = list(self.trial_ids)
+            valid = all(isinstance(t, int) and not isinstance(t, bool) and 0 <= t < self.trials
+                        for t in ids)
+            if not ids or len(set(ids)) != len(ids) or not valid:
+                raise ValueError(f"trial_ids must be distinct integers in [0, trials = "
+                                 f"{self.trials}), got {self.trial_ids!r}")
         if self.on_bad_return not in ("stop", "drop"):
             raise ValueError(f"on_bad_return must be 'stop' or 'drop', got {self.on_bad_return!r}")
         if not isinstance(self.schedule, Schedule):
@@ -99,6 +110,11 @@ class RunConfig:
         # Build both Configs once: their __post_init__ validates every option.
         make_config(task_class(self.task).Config, dict(self.task_options), "task")
         make_config(learner_class(self.learner).Config, dict(self.learner_options), "learner")
+
+    @property
+    def trial_list(self) -> list[int]:
+        """The trials this run executes, in order: ``trial_ids``, or all of ``range(trials)``."""
+        return list(range(self.trials)) if self.trial_ids is None else list(self.trial_ids)
 
     def as_dict(self) -> dict[str, Any]:
         """A plain nested dict of lists and scalars (the content of config.yaml)."""

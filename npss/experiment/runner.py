@@ -60,7 +60,7 @@ def run(config: RunConfig, out_dir: Path | str, *, progress: bool | None = None)
         raise RunError(f"{out_dir} already holds a run; continue it with resume={out_dir}")
     _prepare_folder(out_dir)
     _write_atomic(out_dir / CONFIG_NAME, yaml.safe_dump(config.as_dict(), sort_keys=False))
-    states: dict[int, dict[str, Any] | None] = dict.fromkeys(range(config.trials))
+    states: dict[int, dict[str, Any] | None] = dict.fromkeys(config.trial_list)
     _execute(config, out_dir, states, replay=[], progress=progress)
     return out_dir
 
@@ -84,7 +84,7 @@ def resume(
     states, fallbacks = _load_states(out_dir, stored)
     last = stored.schedule.iterations
     if all(s is not None and s["iteration"] == last for s in states.values()):
-        print(f"npss: {out_dir} is already finished ({stored.trials} trials x {last} "
+        print(f"npss: {out_dir} is already finished ({len(stored.trial_list)} trials x {last} "
               "iterations); nothing to do", file=sys.stderr)
         return out_dir
     done = {t: (-1 if s is None else s["iteration"]) for t, s in states.items()}
@@ -109,7 +109,7 @@ def _load_states(
     digest = config_digest((out_dir / CONFIG_NAME).read_text(encoding="utf-8"))
     states: dict[int, dict[str, Any] | None] = {}
     fallbacks: list[int] = []
-    for trial in range(config.trials):
+    for trial in config.trial_list:
         try:
             states[trial], note = load_checkpoint(out_dir, trial, config, digest)
         except CheckpointError as error:
@@ -209,7 +209,7 @@ def _execute(
 
     config_yaml = (out_dir / CONFIG_NAME).read_text(encoding="utf-8")
     digest = config_digest(config_yaml)
-    total = config.trials * (config.schedule.iterations + 1)
+    total = len(config.trial_list) * (config.schedule.iterations + 1)
     finished = sum(0 if s is None else s["iteration"] + 1 for s in states.values())
     show = config.progress if progress is None else progress
     try:

@@ -109,7 +109,9 @@ def read_run(folder: Path) -> Run:
                             "iterations")
     config = _read_config(folder, metadata)
     rows = _numeric_rows(folder, source, rows)
-    expected = config["trials"] * (config["schedule"]["iterations"] + 1)
+    trial_ids = config.get("trial_ids")
+    count = len(trial_ids) if isinstance(trial_ids, list) and trial_ids else config["trials"]
+    expected = count * (config["schedule"]["iterations"] + 1)
     if len(rows) < expected:
         warnings.append(f"{len(rows)} of {expected} iterations logged (the run was stopped or "
                         "is still running)")
@@ -220,14 +222,20 @@ def variant_labels(runs: Sequence[Run]) -> list[str]:
 
 
 def _seed_warnings(runs: Sequence[Run], labels: Sequence[str]) -> list[str]:
-    seen: dict[tuple[str, str, Any], Path] = {}
+    """A warning for each run whose trials repeat those of an earlier run (same configuration,
+    seed and trial index). Runs that split one study by ``trial_ids`` do not overlap."""
+    seen: dict[tuple[str, str, Any, int], Path] = {}
     warnings = []
     for run, label in zip(runs, labels, strict=True):
-        key = (run.config["task"], label, run.config.get("seed"))
-        if key in seen:
-            warnings.append(f"{run.folder}: same configuration and seed {key[2]} as "
-                            f"{seen[key]}; its trials repeat the same numbers (pooled anyway)")
-        seen.setdefault(key, run.folder)
+        trials = sorted({int(t) for t in run.rows["trial"].unique()}) if "trial" in run.rows else []
+        keys = [(run.config["task"], label, run.config.get("seed"), t) for t in trials]
+        repeated = [k for k in keys if k in seen]
+        if repeated:
+            warnings.append(f"{run.folder}: same configuration, seed {repeated[0][2]} and trial "
+                            f"{repeated[0][3]} as {seen[repeated[0]]}; its trials repeat the same "
+                            "numbers (pooled anyway)")
+        for key in keys:
+            seen.setdefault(key, run.folder)
     return warnings
 
 
