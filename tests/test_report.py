@@ -435,3 +435,35 @@ def test_hostile_logs_give_one_line_and_exit_2_or_a_report_naming_the_run(
 def test_non_finite_band_is_refused(sweep: Path, tmp_path: Path) -> None:
     result = cli(str(sweep), "--band", "inf", "--out", str(tmp_path / "out"))
     assert result.returncode == 2 and result.stderr.count("\n") == 1
+
+
+def test_rate_bands_stay_in_the_unit_interval_and_log_bands_stay_positive() -> None:
+    """Bands of rates are clipped to [0, 1]; on log axes the band is taken in log space, so a
+    large spread does not reach zero (it would fill the axis down to its floor)."""
+    import matplotlib.pyplot as plt
+
+    rows = []
+    for trial, (rate, seconds) in enumerate([(0.0, 0.01), (1.0, 100.0), (0.0, 1.0)]):
+        for iteration in range(3):
+            rows.append({"label": "memory", "learner": "memory", "run": "r", "trial": trial,
+                         "iteration": iteration, "rollouts": 10 * (iteration + 1),
+                         "collided_mean": rate, "eval_collided_mean": rate,
+                         "eval_success_mean": 1 - rate, "eval_distance_mean": seconds,
+                         "t_weighting": seconds, "t_fitting": seconds})
+    df = pd.DataFrame(rows)
+    styles, trials = {"memory": ("C0", "-")}, {"memory": 3}
+    details = report_figures.details_figure(df, "hole", 4.0, 0, styles, trials)
+    timing = report_figures.time_figure(df, "hole", ("t_weighting",), "t", 4.0, 0, styles, trials)
+    try:
+        for ax in details.axes[:2] + details.axes[3:]:  # the three rate panels
+            band = ax.collections[0].get_paths()[0].vertices[:, 1]
+            assert band.min() >= 0.0 and band.max() <= 1.0
+            assert band.max() - band.min() > 0.5  # the band is drawn, only clipped
+        for ax in (details.axes[2], timing.axes[0]):
+            band = ax.collections[0].get_paths()[0].vertices[:, 1]
+            line = ax.get_lines()[0].get_ydata()
+            assert band.min() > 0 and np.all(band.min() <= line) and np.all(line <= band.max())
+            np.testing.assert_allclose(line, 1.0)  # the geometric mean of 0.01, 100 and 1
+    finally:
+        plt.close(details)
+        plt.close(timing)

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from npss.report.summary import curve, ordered_labels
+from npss.report.summary import curve, log_curve, ordered_labels
 
 #: y-axis label per task (returns are sums of per-step rewards; their unit is the task's).
 RETURN_LABELS = {
@@ -38,23 +38,31 @@ def _pyplot() -> Any:
 def plot_curves(
     ax: Any, curves: pd.DataFrame, x: str, band_k: float,
     styles: dict[str, tuple[str, str]], trials: dict[str, int], log_y: bool = False,
+    limits: tuple[float, float] | None = None,
 ) -> None:
-    """Draw each label's mean (curves from :func:`npss.report.curve`) against column ``x``
-    with a band of mean +- band_k std; an empty frame gives a note instead of curves."""
+    """Draw each label's mean against column ``x`` with a band of mean +- band_k std; an empty
+    frame gives a note instead of curves.
+
+    With ``log_y`` the curves are :func:`npss.report.summary.log_curve` statistics: the line is
+    the geometric mean over trials and the band exp(mean +- band_k std) of the log values, so it
+    stays positive and symmetric on the log axis (a band of the raw values would reach below
+    zero and fill the axis down to its floor). ``limits`` clips the band (rates: [0, 1])."""
     if curves.empty:
         ax.text(0.5, 0.5, "not in the logs", ha="center", va="center", transform=ax.transAxes)
         return
-    means = curves["mean"].to_numpy()
-    floor = 0.5 * means[means > 0].min() if log_y and (means > 0).any() else -np.inf
     for label in [lab for lab in styles if lab in curves.index.get_level_values("label")]:
         c = curves.loc[label].reset_index()
         color, linestyle = styles[label]
         spread = band_k * c["std"].fillna(0.0).to_numpy()
-        mean = c["mean"].to_numpy()
-        lower = np.maximum(mean - spread, floor)
-        ax.plot(c[x].to_numpy(), mean, color=color, linestyle=linestyle,
+        centre = c["mean"].to_numpy()
+        lower, upper = centre - spread, centre + spread
+        if log_y:
+            centre, lower, upper = np.exp(centre), np.exp(lower), np.exp(upper)
+        if limits is not None:
+            lower, upper = np.clip(lower, *limits), np.clip(upper, *limits)
+        ax.plot(c[x].to_numpy(), centre, color=color, linestyle=linestyle,
                 label=f"{label} ({trials[label]} trials)")
-        ax.fill_between(c[x].to_numpy(), lower, mean + spread, color=color, alpha=BAND_ALPHA,
+        ax.fill_between(c[x].to_numpy(), lower, upper, color=color, alpha=BAND_ALPHA,
                         linewidth=0)
     if log_y:
         ax.set_yscale("log")
@@ -62,9 +70,14 @@ def plot_curves(
     ax.legend(fontsize="small")
 
 
-def _band_text(band_k: float, ddof: int) -> str:
+def _band_text(band_k: float, ddof: int, log_y: bool = False, rates: bool = False) -> str:
     convention = {0: "numpy ddof=0", 1: "pandas ddof=1"}.get(ddof, f"ddof={ddof}")
-    return f"band: mean ± {band_k:g} std over trials ({convention})"
+    text = f"band: mean ± {band_k:g} std over trials ({convention})"
+    if log_y:
+        text += "; log axes: geometric mean, band exp(mean ± k std) of the logs"
+    if rates:
+        text += "; rates clipped to [0, 1]"
+    return text
 
 
 def returns_figure(
@@ -96,9 +109,9 @@ def time_figure(
     fig, ax = plt.subplots(figsize=(7, 4.5))
     rows = df[df.iteration >= 1]
     rows = rows.assign(seconds=rows[list(columns)].sum(axis=1, min_count=len(columns)))
-    plot_curves(ax, curve(rows, "seconds"), "iteration", band_k, styles, trials, log_y=True)
-    ax.set(title=f"{task}: {title}\n{_band_text(band_k, ddof)}", xlabel="iteration",
-           ylabel="time per iteration [s] (log scale)")
+    plot_curves(ax, log_curve(rows, "seconds"), "iteration", band_k, styles, trials, log_y=True)
+    ax.set(title=f"{task}: {title}\n{_band_text(band_k, ddof, log_y=True)}", xlabel="iteration",
+           ylabel="time per iteration [s] (log scale, geometric mean)")
     return fig
 
 
@@ -130,10 +143,12 @@ def details_figure(
     plt = _pyplot()
     fig, axes = plt.subplots(2, 2, figsize=(12, 8))
     for ax, (column, title, log_y) in zip(axes.ravel(), DETAIL_PANELS, strict=True):
-        curves = curve(df, column) if column in df else pd.DataFrame()
-        plot_curves(ax, curves, "rollouts", band_k, styles, trials, log_y=log_y)
+        statistics = log_curve if log_y else curve
+        curves = statistics(df, column) if column in df else pd.DataFrame()
+        plot_curves(ax, curves, "rollouts", band_k, styles, trials, log_y=log_y,
+                    limits=None if log_y else (0.0, 1.0))
         ax.set(title=title, xlabel="rollouts [episodes]")
-    fig.suptitle(f"{task}: task details; {_band_text(band_k, ddof)}")
+    fig.suptitle(f"{task}: task details; {_band_text(band_k, ddof, log_y=True, rates=True)}")
     return fig
 
 

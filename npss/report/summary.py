@@ -86,6 +86,21 @@ def curve(df: pd.DataFrame, column: str) -> pd.DataFrame:
     })
 
 
+def log_curve(df: pd.DataFrame, column: str) -> pd.DataFrame:
+    """Like :func:`curve`, over the logarithm of ``column`` (rows where it is finite and > 0):
+    ``mean`` and ``std`` of log(column), for geometric means and bands on log axes."""
+    values = df[column].to_numpy()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rows = df[np.isfinite(values) & (values > 0)].assign(_log=lambda d: np.log(d[column]))
+    groups = rows.groupby(["label", "iteration"], sort=True)
+    return pd.DataFrame({
+        "rollouts": groups["rollouts"].mean(),
+        "mean": groups["_log"].mean(),
+        "std": groups["_log"].std(ddof=DDOF),
+        "n": groups["_log"].size(),
+    })
+
+
 def rollouts_to_fraction(
     rollouts: np.ndarray, means: np.ndarray, fraction: float = FINAL_FRACTION
 ) -> float:
