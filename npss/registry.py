@@ -25,6 +25,7 @@ if TYPE_CHECKING:
 #: task name -> "module:Class".
 TASKS: dict[str, str] = {
     "hole": "npss.tasks.hole_reaching:HoleReaching",
+    "hole_toolbox": "npss.tasks.hole_toolbox:HoleReachingToolbox",
     "cartpole": "npss.tasks.cartpole:CartPole",
     "quadratic": "npss.tasks.quadratic:Quadratic",
 }

@@ -7,7 +7,6 @@ that the module docstring of npss/environments.py documents.
 
 from __future__ import annotations
 
-import importlib.util
 import warnings
 
 import gymnasium
@@ -23,27 +22,10 @@ from npss.environments import (
     EpisodicTaskVectorEnv,
     register_environments,
 )
-from npss.tasks import TASKS, make_task
+from npss.tasks import make_task
 from npss.tasks.quadratic import Quadratic
 
-
-def task_available(name: str) -> bool:
-    """The task is registered and its module exists (a registered name may precede its code)."""
-    if name not in TASKS:
-        return False
-    return importlib.util.find_spec(TASKS[name].split(":")[0]) is not None
-
-
-def env_param(env_id: str):
-    task = ENVIRONMENTS[env_id]
-    if task == "hole_toolbox":
-        reason = "the hole_toolbox task is not installed yet"
-        return pytest.param(env_id, marks=pytest.mark.skipif(not task_available(task),
-                                                              reason=reason))
-    return env_id
-
-
-ALL_IDS = [env_param(env_id) for env_id in ENVIRONMENTS]
+ALL_IDS = list(ENVIRONMENTS)
 IDS = ["npss/HoleReaching-v0", "npss/ContextualCartPole-v0"]  # the tasks that exist for sure
 
 #: check_env's advice for unbounded or unnormalised Box actions: the parameter box is unbounded

@@ -99,7 +99,7 @@ def float_fields(cls: type) -> list[str]:
 
 
 FLOAT_OPTIONS = sorted(
-    {("task", name, key) for name in TASKS if name != "hole_toolbox"
+    {("task", name, key) for name in TASKS
      for key in float_fields(task_class(name).Config)}
     | {("learner", name, key) for name in LEARNERS for key in float_fields(
         learner_class(name).Config)})
