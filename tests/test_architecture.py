@@ -111,3 +111,50 @@ def test_no_reference_to_documents_outside_the_repository() -> None:
     for path in _modules().values():
         text = path.read_text(encoding="utf-8")
         assert not pattern.search(text), f"{path.relative_to(ROOT)}: {pattern.search(text)[0]}"
+
+
+def test_every_log_column_is_documented() -> None:
+    """Every column that ``columns()`` builds for a task x learner pair is named in the first
+    cell of a table of docs/logs.md#sec-2; task details as the pattern forms ``<detail>_mean`` /
+    ``eval_<detail>_mean`` plus a (task, detail) row of the detail table, the per-dimension GP
+    lengthscales as ``gp_lengthscale_<i>``."""
+    import npss
+    from npss.experiment.config import RunConfig
+    from npss.experiment.trial import columns
+    from npss.registry import task_class
+
+    text = (ROOT / "docs" / "logs.md").read_text(encoding="utf-8")
+    section = text[text.index('<a id="sec-2"></a>') : text.index('<a id="sec-3"></a>')]
+    names: set[str] = set()
+    pairs: set[tuple[str, str]] = set()
+    for line in section.splitlines():
+        if not line.startswith("|") or set(line) <= set("|-: "):
+            continue  # not a table row, or a header separator
+        cells = [re.findall(r"`([^`]+)`", cell) for cell in line.strip().strip("|").split("|")]
+        names.update(cells[0])
+        pairs.update((a, b) for a in cells[0] for b in (cells[1] if len(cells) > 1 else []))
+    assert {"trial", "sample_jitter"} <= names  # the parse found the tables
+
+    tasks = {}
+    for task in npss.TASKS:
+        try:
+            tasks[task] = task_class(task)
+        except ImportError:  # a plugin whose module does not import here
+            continue
+    assert {"hole", "cartpole", "quadratic"} <= set(tasks)
+    missing = set()
+    for task, cls in tasks.items():
+        details = {f"{prefix}{d}_mean": (f"{prefix}<detail>_mean", d)
+                   for d in cls.detail_names for prefix in ("", "eval_")}
+        for learner in npss.LEARNERS:
+            for column in columns(RunConfig(task=task, learner=learner)):
+                if column in details:
+                    form, detail = details[column]
+                    if form not in names or (task, detail) not in pairs:
+                        missing.add(f"{task}: {column} (detail `{detail}`)")
+                elif re.fullmatch(r"gp_lengthscale_\d+", column):
+                    if "gp_lengthscale_<i>" not in names:
+                        missing.add(f"{learner}: {column} (as `gp_lengthscale_<i>`)")
+                elif column not in names:
+                    missing.add(f"{task} x {learner}: {column}")
+    assert not missing, f"log columns not documented in docs/logs.md#sec-2: {sorted(missing)}"

@@ -16,7 +16,7 @@ import pytest
 
 import plugins  # noqa: F401 - registers the test-only tasks
 from conftest import tiny_config
-from npss.experiment.config import Schedule
+from npss.experiment.config import RunConfig, Schedule
 from npss.experiment.runlog import read_iterations, read_mcap
 from npss.experiment.runner import RunError, run
 
@@ -169,3 +169,13 @@ def test_a_partial_last_csv_line_is_dropped_by_the_documented_rule(tmp_path: Pat
     assert [row["iteration"] for row in read_iterations(path)] == ["0", "1"]
     path.write_text("trial,iteration,mean_return\n0,0,-8.25\n0,1,-7", encoding="utf-8")
     assert pd.read_csv(path, on_bad_lines="skip").shape == (2, 3)  # short row padded: no skip
+
+
+def test_a_run_without_held_out_evaluation_logs_null_not_nan(tmp_path: Path) -> None:
+    """final_eval_return is NaN without held-out contexts; JSON has no NaN, so the /trials
+    record holds null (the run used to stop at the end of its first trial)."""
+    schedule = Schedule(initial=20, per_iteration=10, keep=20, iterations=1, eval_contexts=0)
+    out = run(RunConfig(task="quadratic", learner="creps", schedule=schedule, trials=1,
+                        progress=False), tmp_path / "run")
+    messages, _, complete = read_mcap(out / "log.mcap")
+    assert complete and messages["/trials"][0]["final_eval_return"] is None

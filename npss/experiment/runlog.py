@@ -128,6 +128,8 @@ class RunLog:
             row = {k: record.get(k) for k in self.columns}
             self._csv.writerow({k: math.nan if v is None else v for k, v in row.items()})
             record = {k: _json_value(record.get(k, math.nan)) for k in self.columns}
+        else:  # e.g. a /trials record without held-out evaluation: its NaN becomes null
+            record = {k: _json_value(v) for k, v in record.items()}
         now = time.time_ns()
         self._sequence += 1
         self._mcap.add_message(
