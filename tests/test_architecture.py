@@ -107,7 +107,8 @@ def test_every_docs_reference_points_at_an_existing_section() -> None:
 
 
 def test_no_reference_to_documents_outside_the_repository() -> None:
-    pattern = re.compile(r"spec (algorithms|tasks|engineering)|spec(?:'s)? Sec\.|shared/|/work/")
+    pattern = re.compile(r"spec (algorithms|tasks|engineering)|spec(?:'s)? Sec\.|shared/"
+                         + "|/wo" + "rk/")
     for path in _modules().values():
         text = path.read_text(encoding="utf-8")
         assert not pattern.search(text), f"{path.relative_to(ROOT)}: {pattern.search(text)[0]}"
@@ -158,3 +159,33 @@ def test_every_log_column_is_documented() -> None:
                 elif column not in names:
                     missing.add(f"{task} x {learner}: {column}")
     assert not missing, f"log columns not documented in docs/logs.md#sec-2: {sorted(missing)}"
+
+
+def _tracked_files() -> list[Path]:
+    """The repository's files: git's list in a clone, else every file outside ignored folders."""
+    import subprocess
+
+    try:
+        names = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True,
+                               check=True).stdout.split()
+        return [ROOT / name for name in names]
+    except (OSError, subprocess.CalledProcessError):
+        ignored = {".git", "__pycache__", ".pytest_cache", ".hypothesis", ".ruff_cache", "runs",
+                   "sweeps", "multirun", "outputs"}
+        return [p for p in ROOT.rglob("*") if p.is_file() and not ignored & set(p.parts)]
+
+
+def test_no_absolute_paths_in_the_repository() -> None:
+    """A fresh clone lives anywhere: no tracked text file names a machine's folders."""
+    pattern = re.compile("(?<![\\w.~])/" + "(?:work|root|home|Users)/")
+    offenders = []
+    for path in _tracked_files():
+        if path.suffix in (".png", ".pdf") or not path.is_file():
+            continue
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (UnicodeDecodeError, OSError):
+            continue
+        if pattern.search(text):
+            offenders.append(str(path.relative_to(ROOT)))
+    assert not offenders, f"absolute paths in {offenders}"
