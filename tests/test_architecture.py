@@ -136,12 +136,9 @@ def test_every_log_column_is_documented() -> None:
         pairs.update((a, b) for a in cells[0] for b in (cells[1] if len(cells) > 1 else []))
     assert {"trial", "sample_jitter"} <= names  # the parse found the tables
 
-    tasks = {}
-    for task in npss.TASKS:
-        try:
-            tasks[task] = task_class(task)
-        except ImportError:  # a plugin whose module does not import here
-            continue
+    # npss's own tasks (other tests register test-only plugin tasks, which are not npss's)
+    tasks = {task: task_class(task) for task, target in npss.TASKS.items()
+             if target.startswith("npss.tasks.")}
     assert {"hole", "cartpole", "quadratic"} <= set(tasks)
     missing = set()
     for task, cls in tasks.items():
