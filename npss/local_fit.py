@@ -8,8 +8,13 @@ hybrid) and the locality q (Q, n)::
 
     x_i = [1, c^_i - c-bar],  beta = (X^T P X + rho J)^{-1} X^T P Theta,  mu(c*) = beta^T x*
     rho = ridge_scale tr(sum_i p_i (c^_i - c^*)(c^_i - c^*)^T) / d_c      (slope only)
-    S = sum_i p_i r_i r_i^T around the new fit,  Sigma_old(c*) = sum_i q_i Sigma_i
+    S = sum_i p_i r_i r_i^T around the new fit,  Sigma_old(c*) = sum_{i in G} q_i Sigma_i / q(G)
     Sigma* = CECER(S, Sigma_old(c*), gamma)
+
+G, the reference set of the entropy bound (``entropy_reference``), is the newest generation of
+the memory, the samples the previous policy drew ("previous", the default), or every stored sample
+("memory", the reconstruction of the local CECER papers); see ``LocalFitConfig``.
+``GenerationTracker`` finds the newest generation from consecutive memories.
 
 The query-independent rows x_i give the same slope and mean as the query-centred form because the
 intercept is not penalised (Sec. 6.3 step 3), so every moment is one GEMM shared by all queries.
@@ -17,6 +22,7 @@ intercept is not penalised (Sec. 6.3 step 3), so every moment is one GEMM shared
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, fields
@@ -38,6 +44,9 @@ from npss.regression import (
     weighted_moments,
 )
 from npss.samples import Array, Samples
+
+ENTROPY_REFERENCES = ("previous", "memory")
+ENTROPY_TARGETS = ("covariance", "entropy")
 
 
 @dataclass(frozen=True)
@@ -69,6 +78,20 @@ class LocalFitConfig:
     cecer_bisection_steps: int = BISECTION_STEPS
     """Bisection steps for the CECER lambda on [0, 1 - 1e-12]. Default (not from the paper):
     50 halvings resolve lambda to ~1e-15 (spec Sec. 10)."""
+    entropy_reference: str = "previous"
+    """Which stored covariances Sigma_old(c*), the reference of the entropy bound, averages (with
+    the locality weights q, renormalised): "previous", the newest generation of the memory (the
+    samples drawn by the previous policy), or "memory", every stored sample (the reconstruction
+    of the local CECER papers, 5 generations at keep / per_iteration = 5). Default (not from the
+    paper), measured on the hole task (docs/ablations.md): with "memory" the bound lags the
+    policy, because a q-average over 5 generations (and log det of an average exceeds the
+    average log det) sits ~2 generations back, so the proposals' entropy fell only ~0.12 nats
+    per iteration at a bound of 0.6; with "previous" the realised drop follows the bound."""
+    entropy_target: str = "entropy"
+    """The target entropy of CECER: "covariance", H(Sigma_old(c*)) - gamma, or "entropy",
+    (the q-weighted mean of the reference samples' own entropies) - gamma, which removes the
+    Jensen gap of averaging covariances of neighbouring contexts (the interpolation reference
+    stays Sigma_old(c*)). Default (not from the paper), see docs/ablations.md."""
     fit_threads: int = 1
     """BLAS threads of the local fit (0: the BLAS default). Default (not from the paper):
     measured on this 2-core machine, 2 threads made the memory learner's ask ~10 % faster when
@@ -81,6 +104,12 @@ class LocalFitConfig:
         for key in ("query_chunk", "cecer_bisection_steps"):
             if int(getattr(self, key)) < 1:
                 raise ValueError(f"learner.{key} must be >= 1, got {getattr(self, key)}")
+        if self.entropy_reference not in ENTROPY_REFERENCES:
+            raise ValueError(f"learner.entropy_reference must be one of {ENTROPY_REFERENCES}, "
+                             f"got {self.entropy_reference!r}")
+        if self.entropy_target not in ENTROPY_TARGETS:
+            raise ValueError(f"learner.entropy_target must be one of {ENTROPY_TARGETS}, "
+                             f"got {self.entropy_target!r}")
         if int(self.fit_threads) < 0:
             raise ValueError(f"learner.fit_threads must be >= 0, got {self.fit_threads}")
         parent = getattr(super(), "__post_init__", None)
@@ -93,7 +122,9 @@ class MemoryArrays:
     """Query-independent arrays of the memory (computed in ``tell``): box-normalised contexts c^
     (n, d_c), their mean c-bar (d_c,), dual features phi = c^ - c-bar (n, d_c), standardised
     returns (n,) and whether they were degenerate, the regression design on x = [1, c^ - c-bar],
-    and the stored covariances packed (n, D (D + 1) / 2)."""
+    the stored covariances packed (n, D (D + 1) / 2), the size of the newest generation (the
+    last ``newest`` rows), and the stored covariances' log determinants (n,) (None unless the
+    entropy target needs them)."""
 
     contexts: Array
     centre: Array
@@ -102,13 +133,16 @@ class MemoryArrays:
     degenerate: bool
     design: Design
     packed_covariances: Array
+    newest: int = 0
+    log_dets: Array | None = None
 
 
 @dataclass(frozen=True)
 class LocalPolicies:
     """Local Gaussians for m queries: mean (m, D), covariance Sigma* (m, D, D), CECER lambda,
     entropy and old entropy (m,), old_jittered (Sigma_old(c*) needed jitter) and psd_recomputed
-    (m,) bool, and the slope ridge (m,)."""
+    (m,) bool, the slope ridge (m,), and the Jensen gap added to gamma by the "entropy" target
+    (m,) (0 otherwise)."""
 
     mean: Array
     covariance: Array
@@ -118,13 +152,26 @@ class LocalPolicies:
     old_jittered: np.ndarray
     psd_recomputed: np.ndarray
     ridge: Array
+    target_gap: Array
 
 
-def prepare_memory(samples: Samples, low: Array, high: Array) -> MemoryArrays:
-    """The query-independent precomputation over the memory (cheap, done once per ``tell``)."""
+def prepare_memory(
+    samples: Samples, low: Array, high: Array, newest: int | None = None,
+    log_dets: bool = False, return_transform: str = "none",
+) -> MemoryArrays:
+    """The query-independent precomputation over the memory (cheap, done once per ``tell``):
+    ``newest`` rows form the newest generation (None: all), ``log_dets`` also computes log det
+    Sigma_i of every stored covariance, ``return_transform`` is applied to the returns before
+    they are standardised (``npss.preprocessing.transform_returns``)."""
+    n = len(samples)
+    newest = n if newest is None else int(min(max(newest, 1), n))
+    dets = None
+    if log_dets:
+        sign, dets = np.linalg.slogdet(samples.covariances)
+        dets = np.where(sign > 0, dets, -np.inf)
     contexts = box_normalise(samples.contexts, low, high)
     features = linear_features(contexts)
-    returns, degenerate = standardise_returns(samples.returns)
+    returns, degenerate = standardise_returns(samples.returns, return_transform)
     inputs = np.concatenate([np.ones((len(samples), 1)), features], axis=1)
     return MemoryArrays(
         contexts=contexts,
@@ -134,7 +181,43 @@ def prepare_memory(samples: Samples, low: Array, high: Array) -> MemoryArrays:
         degenerate=degenerate,
         design=prepare_design(inputs, samples.thetas),
         packed_covariances=pack(samples.covariances),
+        newest=newest,
+        log_dets=dets,
     )
+
+
+class GenerationTracker:
+    """Finds the newest generation of the FIFO memory, the samples drawn by the previous policy,
+    without knowing the schedule: ``update(samples)`` locates the row that was newest in the
+    previous memory (the marker: its return and the first and last entries of its theta, compared
+    exactly) and counts the rows after it. With no marker (the first ``tell``: the memory is the
+    initial batch, one generation) or no match (the whole memory was replaced) every row is
+    newest. The marker is part of the learner's state (plain floats), so a resumed run finds the
+    same generation."""
+
+    KEYS = ("generation_marker_return", "generation_marker_first", "generation_marker_last")
+
+    def __init__(self) -> None:
+        self.marker = (math.nan, math.nan, math.nan)
+
+    def update(self, samples: Samples) -> int:
+        """The size of the newest generation of ``samples``; remembers its newest row."""
+        n, newest = len(samples), len(samples)
+        ret, first, last = self.marker
+        hits = np.flatnonzero((samples.returns == ret) & (samples.thetas[:, 0] == first)
+                              & (samples.thetas[:, -1] == last))
+        if hits.size:
+            newest = max(n - 1 - int(hits[-1]), 1)
+        self.marker = (float(samples.returns[-1]), float(samples.thetas[-1, 0]),
+                       float(samples.thetas[-1, -1]))
+        return newest
+
+    def state_dict(self) -> dict[str, float]:
+        return dict(zip(self.KEYS, self.marker, strict=True))
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if all(key in state for key in self.KEYS):
+            self.marker = tuple(float(state[key]) for key in self.KEYS)
 
 
 def query_chunks(count: int, size: int) -> list[slice]:
@@ -178,6 +261,23 @@ def slope_ridge(gram: Array, offsets: Array, ridge_scale: float) -> Array:
     return ridge_scale * np.maximum(spread, 0.0) / offsets.shape[1]
 
 
+def reference_weights(q: Array, newest: int, reference: str) -> tuple[slice, Array]:
+    """The rows of the memory that Sigma_old(c*) averages and their weights (m, rows): all rows
+    with q itself ("memory"), or the newest ``newest`` rows with q renormalised over them
+    ("previous"); a query whose newest rows carry no weight at all (all underflow, far from every
+    new sample) gets uniform weights over the newest generation."""
+    n = q.shape[1]
+    if reference == "memory" or newest >= n:
+        return slice(0, n), q
+    rows = slice(n - newest, n)
+    restricted = q[:, rows]
+    total = restricted.sum(axis=1)
+    empty = ~(total > 1e-300)
+    restricted = restricted / np.where(empty, 1.0, total)[:, None]
+    restricted[empty] = 1.0 / newest
+    return rows, restricted
+
+
 def fit_local(
     memory: MemoryArrays, weights: Array, q: Array, queries: Array, config: LocalFitConfig
 ) -> LocalPolicies:
@@ -199,9 +299,19 @@ def _fit_local(
     x_star = np.concatenate([np.ones((offsets.shape[0], 1)), offsets], axis=1)
     mean = np.einsum("mk,mkd->md", x_star, fit.beta)
     dim = mean.shape[1]
-    old_cov = unpack(q @ memory.packed_covariances, dim)
+    rows, reference = reference_weights(q, memory.newest, config.entropy_reference)
+    old_cov = unpack(reference @ memory.packed_covariances[rows], dim)
     old_chol, old_cov, old_jittered = safe_cholesky(old_cov, config.jitter_scale)
-    result = cecer(fit.covariance, old_cov, config.gamma_per_dim * dim, old_chol,
+    gamma = np.full(offsets.shape[0], config.gamma_per_dim * dim)
+    gap = np.zeros_like(gamma)
+    if config.entropy_target == "entropy" and memory.log_dets is not None:
+        old_log_det = 2.0 * np.log(np.diagonal(old_chol, axis1=1, axis2=2)).sum(axis=1)
+        log_dets = memory.log_dets[rows]
+        finite = np.isfinite(log_dets)
+        mean_log_det = reference[:, finite] @ log_dets[finite]
+        mean_log_det /= np.maximum(reference[:, finite].sum(axis=1), np.finfo(float).tiny)
+        gap = np.maximum(0.5 * (old_log_det - mean_log_det), 0.0)  # Jensen: log det is concave
+    result = cecer(fit.covariance, old_cov, gamma + gap, old_chol,
                    config.cecer_bisection_steps)
     return LocalPolicies(
         mean=mean,
@@ -212,6 +322,7 @@ def _fit_local(
         old_jittered=old_jittered,
         psd_recomputed=fit.recomputed,
         ridge=ridge,
+        target_gap=gap,
     )
 
 
@@ -251,7 +362,7 @@ def fit_queries(
 
 FIT_DIAGNOSTICS = (
     "cecer_lambda_mean", "cecer_lambda_min", "entropy_mean", "entropy_drop_mean",
-    "old_jitter_count", "psd_recomputed", "ridge_median",
+    "old_jitter_count", "psd_recomputed", "ridge_median", "entropy_gap_mean",
 )
 
 
@@ -265,4 +376,18 @@ def fit_diagnostics(policies: LocalPolicies) -> dict[str, float]:
         "old_jitter_count": float(policies.old_jittered.sum()),
         "psd_recomputed": float(policies.psd_recomputed.sum()),
         "ridge_median": float(np.median(policies.ridge)),
+        "entropy_gap_mean": float(policies.target_gap.mean()),
     }
+
+
+def prepare_for_fit(
+    samples: Samples, low: Array, high: Array, tracker: GenerationTracker, config: Any
+) -> tuple[MemoryArrays, dict[str, float]]:
+    """``prepare_memory`` for a learner's ``tell``: the newest generation from ``tracker``, the
+    stored log determinants if the entropy target needs them; and the tell diagnostic
+    ``generation_size`` (rows in the newest generation)."""
+    newest = tracker.update(samples)
+    memory = prepare_memory(samples, low, high, newest,
+                            log_dets=config.entropy_target == "entropy",
+                            return_transform=getattr(config, "return_transform", "none"))
+    return memory, {"generation_size": float(memory.newest)}

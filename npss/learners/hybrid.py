@@ -28,11 +28,12 @@ from npss.global_weights import GlobalWeighting, GlobalWeightingConfig
 from npss.learners.base import Learner, Timer
 from npss.local_fit import (
     FIT_DIAGNOSTICS,
+    GenerationTracker,
     LocalFitConfig,
     MemoryArrays,
     fit_diagnostics,
     fit_queries,
-    prepare_memory,
+    prepare_for_fit,
 )
 from npss.locality import (
     LOCALITY_DIAGNOSTICS,
@@ -81,21 +82,24 @@ class HybridLearner(Learner):
     Config: ClassVar[type] = HybridConfig
     diagnostic_keys: ClassVar[tuple[str, ...]] = (
         GlobalWeighting.diagnostic_keys
-        + LOCALITY_DIAGNOSTICS + WEIGHTING_DIAGNOSTICS + FIT_DIAGNOSTICS
+        + LOCALITY_DIAGNOSTICS + WEIGHTING_DIAGNOSTICS + FIT_DIAGNOSTICS + ("generation_size",)
     )
 
     def __init__(self, task: Any, config: HybridConfig | None = None) -> None:
         super().__init__(task, config)
         self.memory: MemoryArrays | None = None
+        self.generations = GenerationTracker()
         self.weighting = GlobalWeighting(
             self.config, task.context_low, task.context_high, task.param_dim
         )
         self.log_d: Array | None = None
 
     def _tell(self, samples: Samples, timer: Timer) -> dict[str, float]:
-        self.memory = prepare_memory(samples, self.task.context_low, self.task.context_high)
+        self.memory, generation = prepare_for_fit(
+            samples, self.task.context_low, self.task.context_high, self.generations, self.config)
         with timer("t_weighting"):
             d, diagnostics = self.weighting(samples.contexts, samples.returns)
+        diagnostics.update(generation)
         self.log_d = np.log(np.maximum(d, np.finfo(np.float64).tiny))
         return diagnostics
 
@@ -119,11 +123,13 @@ class HybridLearner(Learner):
 
     def state_dict(self) -> dict[str, Any]:
         """The global weighting's warm starts (eta, selected l_V and lambda_V, call counter)."""
-        return {f"global_{key}": value for key, value in self.weighting.state_dict().items()}
+        state = {f"global_{key}": value for key, value in self.weighting.state_dict().items()}
+        return {**state, **self.generations.state_dict()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what ``state_dict`` returned."""
         prefix = "global_"
+        self.generations.load_state_dict(state)
         self.weighting.load_state_dict(
             {key[len(prefix):]: value for key, value in state.items() if key.startswith(prefix)}
         )

@@ -35,11 +35,12 @@ from npss.local_dual import (
 )
 from npss.local_fit import (
     FIT_DIAGNOSTICS,
+    GenerationTracker,
     LocalFitConfig,
     MemoryArrays,
     fit_diagnostics,
     fit_queries,
-    prepare_memory,
+    prepare_for_fit,
 )
 from npss.locality import LOCALITY_DIAGNOSTICS, Locality, LocalityConfig, locality_diagnostics
 from npss.preprocessing import box_normalise
@@ -110,16 +111,18 @@ class MemoryLearner(Learner):
     name: ClassVar[str] = "memory"
     Config: ClassVar[type] = MemoryConfig
     diagnostic_keys: ClassVar[tuple[str, ...]] = (
-        LOCALITY_DIAGNOSTICS + WEIGHTING_DIAGNOSTICS + FIT_DIAGNOSTICS
+        LOCALITY_DIAGNOSTICS + WEIGHTING_DIAGNOSTICS + FIT_DIAGNOSTICS + ("generation_size",)
     )
 
     def __init__(self, task: Any, config: MemoryConfig | None = None) -> None:
         super().__init__(task, config)
         self.memory: MemoryArrays | None = None
+        self.generations = GenerationTracker()
 
     def _tell(self, samples: Samples, timer: Timer) -> dict[str, float]:
-        self.memory = prepare_memory(samples, self.task.context_low, self.task.context_high)
-        return {}
+        self.memory, diagnostics = prepare_for_fit(
+            samples, self.task.context_low, self.task.context_high, self.generations, self.config)
+        return diagnostics
 
     def _ask(
         self, contexts: Array, rng: np.random.Generator, timer: Timer
@@ -137,3 +140,11 @@ class MemoryLearner(Learner):
         policies, records = fit_queries(memory, queries, cfg, min_ess, weigh, timer, "t_weighting")
         diagnostics = weighting_diagnostics(records, memory.degenerate)
         return policies.mean, policies.covariance, {**diagnostics, **fit_diagnostics(policies)}
+
+    def state_dict(self) -> dict[str, Any]:
+        """The newest-generation marker of the entropy reference."""
+        return self.generations.state_dict()
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what ``state_dict`` returned."""
+        self.generations.load_state_dict(state)

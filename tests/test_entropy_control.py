@@ -1,0 +1,73 @@
+"""Entropy control against the previous policy: on the quadratic task the proposals' entropy
+(``entropy_mean``) falls by the bound gamma per iteration while CECER binds (memory, hybrid) and
+the generation tracker finds the newest
+batch of the FIFO memory."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import npss
+from npss.config import RunConfig, Schedule
+from npss.local_fit import GenerationTracker
+from npss.samples import Samples
+
+SCHEDULE = Schedule(initial=300, per_iteration=60, keep=300, iterations=15, eval_contexts=0)
+GAMMA_PER_DIM = 0.05  # D = 10: gamma = 0.5 nats per iteration
+
+
+def realised_drops(learner: str, **options: object) -> tuple[np.ndarray, np.ndarray]:
+    """(-diff of entropy_mean, cecer_lambda_mean) for iterations 3.. of one quadratic trial."""
+    from npss.trial import run_trial
+
+    config = RunConfig(task="quadratic", learner=learner, schedule=SCHEDULE, trials=1,
+                       learner_options={"gamma_per_dim": GAMMA_PER_DIM, **options},
+                       log_episodes=False, progress=False)
+    rows = [step.row for step in run_trial(config, 0)]
+    entropy = np.array([r.get("entropy_mean", np.nan) for r in rows])
+    lam = np.array([r.get("cecer_lambda_mean", 0.0) for r in rows])
+    return -np.diff(entropy)[2:], lam[3:]
+
+
+@pytest.mark.parametrize("learner", ["memory", "hybrid"])
+def test_realised_entropy_drop_follows_gamma(learner: str) -> None:
+    gamma = GAMMA_PER_DIM * 10
+    drops, lam = realised_drops(learner)
+    binding = lam < 0.99
+    assert binding.sum() >= 8, lam
+    assert abs(drops[binding].mean() / gamma - 1.0) < 0.25, drops
+
+
+@pytest.mark.parametrize("learner", ["memory", "hybrid"])
+def test_memory_reference_lags_the_policy(learner: str) -> None:
+    """The reference over every stored generation realises well under half of the bound."""
+    drops, lam = realised_drops(learner, entropy_reference="memory",
+                                entropy_target="covariance")
+    assert drops[lam < 0.99].mean() < 0.5 * GAMMA_PER_DIM * 10, drops
+
+
+def make_samples(rng: np.random.Generator, n: int) -> Samples:
+    return Samples(rng.random((n, 2)), rng.standard_normal((n, 3)),
+                   np.broadcast_to(np.eye(3), (n, 3, 3)), rng.standard_normal(n))
+
+
+def test_generation_tracker_counts_the_newest_rows_and_resumes() -> None:
+    rng = np.random.default_rng(0)
+    tracker = GenerationTracker()
+    memory = make_samples(rng, 30)
+    assert tracker.update(memory) == 30  # the initial batch is one generation
+    for batch in (10, 7, 30, 45):
+        state = tracker.state_dict()
+        assert all(isinstance(v, float) for v in state.values())
+        memory = memory.append(make_samples(rng, batch)).last(30)
+        resumed = GenerationTracker()
+        resumed.load_state_dict(state)
+        assert tracker.update(memory) == min(batch, 30)
+        assert resumed.update(memory) == min(batch, 30)
+
+
+def test_unknown_reference_is_rejected() -> None:
+    task = npss.make_task("quadratic")
+    with pytest.raises(ValueError, match="learner.entropy_reference"):
+        npss.make_learner("memory", task, entropy_reference="older")
