@@ -32,6 +32,7 @@ from threadpoolctl import threadpool_limits
 
 from npss.kernels import nystrom, strided_landmarks
 from npss.preprocessing import (
+    RETURN_TRANSFORMS,
     box_normalise,
     linear_features,
     quadratic_features,
@@ -97,6 +98,10 @@ class GlobalWeightingConfig:
     """Post-solve check |KL - epsilon| <= kl_tolerance epsilon; 0.1 is sparisi/mips' tolKL."""
     ess_factor: float = 10.0
     """Post-solve check ESS >= ess_factor * D (when D is known); default 10 (spec Sec. 3.8)."""
+    return_transform: str = "none"
+    """Monotone transform of the returns before they are standardised for the dual: "none",
+    "rank" or "clip" (``npss.preprocessing.transform_returns``). Default (not from the paper):
+    see docs/ablations.md for the measured effect of the hole task's -100 collision cliff."""
     dual_threads: int = 1
     """BLAS threads of the whole weighting step (features, held-out selection, duals); default 1
     (2 threads made each dual step ~5x slower here). Fixed, not inherited, because floating-point
@@ -111,6 +116,8 @@ class GlobalWeightingConfig:
 
         if self.features not in FEATURES:
             raise bad("features", f"one of {FEATURES}")
+        if self.return_transform not in RETURN_TRANSFORMS:
+            raise bad("return_transform", f"one of {RETURN_TRANSFORMS}")
         for key in ("epsilon", "v_lengthscale", "eta_start", "dual_gtol", "kl_tolerance"):
             if not float(getattr(self, key)) > 0:
                 raise bad(key, "> 0")
@@ -252,7 +259,7 @@ class GlobalWeighting:
             )
         if not (np.all(np.isfinite(contexts)) and np.all(np.isfinite(returns))):
             raise ValueError("GlobalWeighting: contexts and returns must be finite")
-        standard, degenerate = standardise_returns(returns)
+        standard, degenerate = standardise_returns(returns, cfg.return_transform)
         nystrom_features = cfg.features == "nystrom"
         run_cv = (nystrom_features and not degenerate and cfg.cv_every > 0
                   and self.iteration % cfg.cv_every == 0 and n >= 2 * cfg.cv_folds)

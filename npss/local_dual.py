@@ -24,6 +24,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from npss.locality import flush_tiny
+from npss.preprocessing import RETURN_TRANSFORMS
 from npss.regression import packed_indices
 from npss.samples import Array
 
@@ -61,6 +62,10 @@ class LocalDualConfig:
     """Armijo sufficient-decrease constant. Default (not from the paper): the textbook value."""
     max_backtracks: int = 30
     """Step halvings before a query is declared stalled. Default (not from the paper)."""
+    return_transform: str = "none"
+    """Monotone transform of the returns before they are standardised for the dual: "none",
+    "rank" or "clip" (``npss.preprocessing.transform_returns``). Default (not from the paper):
+    see docs/ablations.md for the measured effect of the hole task's -100 collision cliff."""
     dual_threads: int = 1
     """BLAS threads while solving the local duals (0: the BLAS default). Default (not from the
     paper): their GEMMs are thin (k = 1 + d_c) and the time goes to elementwise exp; measured on
@@ -88,6 +93,9 @@ class LocalDualConfig:
                 raise ValueError(f"learner.{key} must be >= 1, got {getattr(self, key)}")
         if int(self.dual_threads) < 0:
             raise ValueError(f"learner.dual_threads must be >= 0, got {self.dual_threads}")
+        if self.return_transform not in RETURN_TRANSFORMS:
+            raise ValueError(f"learner.return_transform must be one of {RETURN_TRANSFORMS}, "
+                             f"got {self.return_transform!r}")
         parent = getattr(super(), "__post_init__", None)
         if parent is not None:
             parent()

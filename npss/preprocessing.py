@@ -11,14 +11,39 @@ import numpy as np
 
 from npss.samples import Array
 
+RETURN_TRANSFORMS = ("none", "rank", "clip")
+#: "clip" winsorises returns below median - CLIP_MADS * 1.4826 MAD (the MAD's normal-consistent
+#: scale): a robust lower fence that ignores up to half of the memory on a cliff.
+CLIP_MADS = 3.0
 
-def standardise_returns(returns: Array) -> tuple[Array, bool]:
-    """(R - mean R) / std R over the memory, and whether the returns were degenerate.
+
+def transform_returns(returns: Array, transform: str = "none") -> Array:
+    """The returns the duals see: unchanged ("none"), their ranks (ties averaged, "rank"), or
+    winsorised at the robust lower fence median - CLIP_MADS * 1.4826 MAD ("clip"). Both
+    transforms are monotone, so they change only how strongly a cliff (the hole task's -100
+    collision penalty) dominates the standardised scale."""
+    returns = np.asarray(returns, dtype=np.float64)
+    if transform == "none":
+        return returns
+    if transform == "rank":
+        from scipy.stats import rankdata
+
+        return rankdata(returns).astype(np.float64)
+    if transform == "clip":
+        median = float(np.median(returns))
+        mad = 1.4826 * float(np.median(np.abs(returns - median)))
+        return np.maximum(returns, median - CLIP_MADS * mad)
+    raise ValueError(f"return transform must be one of {RETURN_TRANSFORMS}, got {transform!r}")
+
+
+def standardise_returns(returns: Array, transform: str = "none") -> tuple[Array, bool]:
+    """(T(R) - mean T(R)) / std T(R) over the memory for the return transform T
+    (``transform_returns``), and whether the returns were degenerate.
 
     All-equal returns carry no information (spec Sec. 9, item 13): they map to zeros and the flag
     is True, so that callers skip the dual and use the reference weights.
     """
-    returns = np.asarray(returns, dtype=np.float64)
+    returns = transform_returns(returns, transform)
     centred = returns - returns.mean()
     scale = np.sqrt(np.mean(centred**2))
     if not scale > 1e-12 * max(1.0, float(np.max(np.abs(returns)))):

@@ -1,7 +1,6 @@
 """Entropy control against the previous policy: on the quadratic task the proposals' entropy
-(``entropy_mean``) falls by the bound gamma per iteration while CECER binds (memory, hybrid) and
-the generation tracker finds the newest
-batch of the FIFO memory."""
+(``entropy_mean``) falls by the bound gamma per iteration while CECER binds (memory, hybrid), and
+the generation tracker finds the newest batch of the FIFO memory."""
 
 from __future__ import annotations
 
@@ -71,3 +70,5 @@ def test_unknown_reference_is_rejected() -> None:
     task = npss.make_task("quadratic")
     with pytest.raises(ValueError, match="learner.entropy_reference"):
         npss.make_learner("memory", task, entropy_reference="older")
+    with pytest.raises(ValueError, match="learner.return_transform"):
+        npss.make_learner("hybrid", task, return_transform="log")
