@@ -1,6 +1,7 @@
 """Entropy control against the previous policy: on the quadratic task the proposals' entropy
-(``entropy_mean``) falls by the bound gamma per iteration while CECER binds (memory, hybrid), and
-the generation tracker finds the newest batch of the FIFO memory."""
+(``entropy_mean``) falls by the bound gamma per iteration while CECER binds (memory, hybrid) and
+under the eager learner's controlled exploration, and the generation tracker finds the newest
+batch of the FIFO memory."""
 
 from __future__ import annotations
 
@@ -46,6 +47,11 @@ def test_memory_reference_lags_the_policy(learner: str) -> None:
     assert drops[lam < 0.99].mean() < 0.5 * GAMMA_PER_DIM * 10, drops
 
 
+def test_eager_exploration_entropy_drops_by_gamma() -> None:
+    drops, _ = realised_drops("eager", cv_every=0, gp_subsample=100)
+    assert abs(drops.mean() / (GAMMA_PER_DIM * 10) - 1.0) < 0.25, drops
+
+
 def make_samples(rng: np.random.Generator, n: int) -> Samples:
     return Samples(rng.random((n, 2)), rng.standard_normal((n, 3)),
                    np.broadcast_to(np.eye(3), (n, 3, 3)), rng.standard_normal(n))
@@ -72,3 +78,4 @@ def test_unknown_reference_is_rejected() -> None:
         npss.make_learner("memory", task, entropy_reference="older")
     with pytest.raises(ValueError, match="learner.return_transform"):
         npss.make_learner("hybrid", task, return_transform="log")
+

@@ -11,7 +11,20 @@ deterministic weight-stratified subsample (warm-started, capped), then one full-
 with the Cholesky jitter policy (Sec. 5.8): jitter levels, then the previous hyperparameters, then
 the previous policy (before any policy exists: the task's initial distribution). ``ask``
 evaluates the GP at all Q contexts at once (Sec. 8.3) and returns the search distribution
-N(theta_p + s * mu(c*), diag(s^2) sigma_*^2(c*)); the base class samples it.
+N(theta_p + s * mu(c*), kappa diag(s^2) sigma_*^2(c*)); the base class samples it.
+
+Exploration control (``exploration_control``, default "entropy"): the scalar kappa is set in
+every ``tell`` so that the mean entropy of the new search distribution at the contexts of the newest
+generation (the samples the previous policy drew, found by ``GenerationTracker``) is the mean
+entropy of those samples' own covariances minus gamma = gamma_per_dim * D::
+
+    H_raw(c) = 1/2 sum_j log(2 pi e s_j^2 sigma_*^2(c)),   H_prev = mean_i H(Sigma_i), i newest
+    log kappa = 2 (H_prev - gamma - mean_i H_raw(c_i)) / D
+
+so the proposals' entropy falls by gamma per iteration while the GP keeps the shape (per dimension
+s_j, and the context dependence sigma_*^2(c), "determined by density of data"). With "none",
+kappa = 1: the exploration is the ML-II predictive variance, which does not shrink (ML-II keeps
+sigma_n near the weighted spread of theta).
 """
 
 from __future__ import annotations
@@ -25,6 +38,7 @@ from threadpoolctl import threadpool_limits
 from npss.global_weights import GlobalWeighting, GlobalWeightingConfig
 from npss.gp import WeightedGP, fit_gp, fit_hyperparameters, pack, subsample_indices, unpack
 from npss.learners.base import Learner, Timer
+from npss.local_fit import GenerationTracker
 from npss.preprocessing import standardise_contexts
 from npss.samples import Array, Samples
 
@@ -72,6 +86,22 @@ class EagerConfig(GlobalWeightingConfig):
     gp_variance_tolerance: float = 1e-3
     """Queries whose proven variance error bound exceeds this fraction of their variance are
     computed exactly (1e-3 of a variance is 5e-4 of a std, far below sampling noise)."""
+    exploration_control: str = "entropy"
+    """"entropy": the predictive covariance is scaled by kappa so that the proposals' entropy
+    drops by gamma_per_dim * D nats per iteration against the previous policy's (module
+    docstring); "none": the unscaled ML-II predictive covariance. Default (not from the paper),
+    measured on the hole task (docs/ablations.md): with "none" the exploration never shrinks,
+    ML-II keeps sigma_n ~ 0.6-1.15 in standardised units, and a quarter of the exploratory
+    episodes keep colliding."""
+    gp_prior_mean: str = "constant"
+    """The GP's prior mean: "constant", the weighted mean theta_p (spec Sec. 5.6), or "linear",
+    a weighted least-squares fit theta ~ b + A^T c~ on which the GP models the residuals (and
+    s_j is the weighted std of those residuals, so the exploration shape no longer carries the
+    context dependence of theta). Default (not from the paper), docs/ablations.md."""
+    gamma_per_dim: float = 0.02
+    """Entropy drop per iteration of the controlled exploration, gamma = gamma_per_dim * D nats;
+    the same rate as the memory-based and hybrid learners' CECER bound. Default (not from the
+    paper), docs/ablations.md."""
     gp_threads: int = 1
     """BLAS threads for ML-II on the subsample; default 1: on the 2-core machine one NLML
     evaluation (n = 1000) took 0.06 s with 1 thread and 0.25 s with 2 (other work running)."""
@@ -102,7 +132,13 @@ class EagerConfig(GlobalWeightingConfig):
                 raise ValueError(f"learner.{key} must be an integer >= {low}, got {value!r}")
         if not all(float(x) > 0 for x in self.gp_jitter_levels):
             raise ValueError(f"learner.gp_jitter_levels must be > 0, got {self.gp_jitter_levels}")
-        for key in ("gp_ftol", "gp_variance_tolerance", "gp_min_weight"):
+        if self.gp_prior_mean not in ("constant", "linear"):
+            raise ValueError("learner.gp_prior_mean must be 'constant' or 'linear', got "
+                             f"{self.gp_prior_mean!r}")
+        if self.exploration_control not in ("entropy", "none"):
+            raise ValueError("learner.exploration_control must be 'entropy' or 'none', got "
+                             f"{self.exploration_control!r}")
+        for key in ("gp_ftol", "gp_variance_tolerance", "gp_min_weight", "gamma_per_dim"):
             if not float(getattr(self, key)) >= 0:
                 raise ValueError(f"learner.{key} must be >= 0, got {getattr(self, key)!r}")
 
@@ -116,6 +152,29 @@ class EagerPolicy:
     context_std: Array
     theta_mean: Array
     theta_scale: Array
+    exploration_scale: float = 1.0
+    """kappa, the factor of the predictive covariance (1 without exploration control)."""
+    slopes: Array | None = None
+    """(d_c, D) slopes of the weighted linear prior mean on standardised contexts (None: the
+    constant prior mean theta_p)."""
+
+    def prior_mean(self, standard_contexts: Array) -> Array:
+        """The GP's prior mean at standardised contexts (m, d_c): (m, D)."""
+        if self.slopes is None:
+            return np.broadcast_to(self.theta_mean, (standard_contexts.shape[0],
+                                                     self.theta_mean.shape[0]))
+        return self.theta_mean + standard_contexts @ self.slopes
+
+
+def weighted_linear_fit(contexts: Array, thetas: Array, p: Array,
+                        ridge: float = 1e-6) -> tuple[Array, Array]:
+    """Weighted least squares theta ~ b + A^T c~ on standardised contexts (n, d_c) with weights p
+    (sum 1) and a tiny ridge on the slopes: (intercept b (D,), slopes A (d_c, D))."""
+    design = np.concatenate([np.ones((contexts.shape[0], 1)), contexts], axis=1)
+    gram = design.T @ (p[:, None] * design)
+    gram[1:, 1:] += ridge * np.eye(contexts.shape[1])
+    beta = np.linalg.solve(gram, design.T @ (p[:, None] * thetas))
+    return beta[0], beta[1:]
 
 
 def weighted_standardisation(thetas: Array, p: Array) -> tuple[Array, Array, float]:
@@ -147,6 +206,8 @@ class EagerLearner(Learner):
         + ("gp_signal_std", "gp_noise_std", "gp_nlml", "gp_iters", "gp_evals", "gp_converged",
            "gp_jitter", "gp_fallback", "gp_points", "gp_scale_floored")
         + ("gp_variance_min", "gp_variance_max", "gp_variance_bound_max", "gp_variance_exact")
+        + ("exploration_scale", "entropy_raw_mean", "entropy_previous_mean", "generation_size")
+        + ("entropy_mean", "entropy_drop_mean")
     )
 
     def __init__(self, task: Any, config: EagerConfig | None = None) -> None:
@@ -164,6 +225,7 @@ class EagerLearner(Learner):
                                       + [tuple(cfg.gp_signal_std_bounds),
                                          tuple(cfg.gp_noise_std_bounds)], dtype=np.float64))
         self.policy: EagerPolicy | None = None
+        self.generations = GenerationTracker()
 
     def _tell(self, samples: Samples, timer: Timer) -> dict[str, float]:
         with timer("t_weighting"):
@@ -176,12 +238,21 @@ class EagerLearner(Learner):
     def _fit(self, samples: Samples, p: Array) -> dict[str, float]:
         """The policy-fitting step (spec Sec. 5.6-5.8); returns the GP diagnostics."""
         cfg = self.config
+        newest = self.generations.update(samples)
         weights = p.shape[0] * p
         keep = weights > cfg.gp_min_weight
         contexts, mean_c, std_c = standardise_contexts(samples.contexts)
-        theta_mean, theta_scale, floored = weighted_standardisation(samples.thetas, p)
+        slopes = None
+        if cfg.gp_prior_mean == "linear":
+            intercept, slopes = weighted_linear_fit(contexts, samples.thetas, p)
+            residuals = samples.thetas - intercept - contexts @ slopes
+            _, theta_scale, floored = weighted_standardisation(residuals, p)
+            theta_mean = intercept
+        else:
+            theta_mean, theta_scale, floored = weighted_standardisation(samples.thetas, p)
+            residuals = samples.thetas - theta_mean
         inputs, w = contexts[keep], weights[keep]
-        targets = (samples.thetas[keep] - theta_mean) / theta_scale
+        targets = residuals[keep] / theta_scale
         jitters = (0.0, *(float(x) for x in cfg.gp_jitter_levels))
         sub = subsample_indices(w, cfg.gp_subsample)
         with threadpool_limits(cfg.gp_threads, user_api="blas"):
@@ -198,7 +269,9 @@ class EagerLearner(Learner):
             fallback = 2 if self.policy is not None else 3
         else:
             self.xi = xi.copy()
-            self.policy = EagerPolicy(gp, mean_c, std_c, theta_mean, theta_scale)
+            self.policy = EagerPolicy(gp, mean_c, std_c, theta_mean, theta_scale,
+                                      slopes=slopes)
+        control = self._control(samples, newest, theta_scale) if gp is not None else {}
         in_use = self.policy.gp.jitter if self.policy is not None else 0.0
         ell, s_f, s_n = unpack(self.xi)
         return {
@@ -209,7 +282,30 @@ class EagerLearner(Learner):
             "gp_fallback": float(fallback), "gp_points": float(keep.sum()),
             "gp_scale_floored": floored,
             **{f"gp_lengthscale_{i}": float(v) for i, v in enumerate(ell)},
+            **control,
         }
+
+    def _control(self, samples: Samples, newest: int, theta_scale: Array) -> dict[str, float]:
+        """Set kappa of the new policy from the ``newest`` rows of the memory (module
+        docstring); returns its diagnostics."""
+        policy = self.policy
+        dim = theta_scale.shape[0]
+        constant = 0.5 * dim * np.log(2.0 * np.pi * np.e)
+        sign, log_dets = np.linalg.slogdet(samples.covariances[-newest:])
+        previous = float(np.mean(constant + 0.5 * log_dets[sign > 0])) if np.any(sign > 0) \
+            else float("nan")
+        contexts = (samples.contexts[-newest:] - policy.context_mean) / policy.context_std
+        _, variance, _ = policy.gp.predict(contexts)
+        raw = float(np.mean(constant + np.sum(np.log(theta_scale)) + 0.5 * dim * np.log(variance)))
+        gamma = float(self.config.gamma_per_dim) * dim
+        kappa = 1.0
+        if self.config.exploration_control == "entropy" and np.isfinite(previous):
+            kappa = float(np.exp(2.0 * (previous - gamma - raw) / dim))
+        self.policy = EagerPolicy(policy.gp, policy.context_mean, policy.context_std,
+                                  policy.theta_mean, policy.theta_scale, kappa, policy.slopes)
+        return {"exploration_scale": kappa, "entropy_raw_mean": raw,
+                "entropy_previous_mean": previous, "generation_size": float(newest),
+                "entropy_drop_mean": previous - (raw + 0.5 * dim * np.log(kappa))}
 
     def _ask(
         self, contexts: Array, rng: np.random.Generator, timer: Timer
@@ -219,16 +315,19 @@ class EagerLearner(Learner):
             means, covariances, _ = self._ask_prior(contexts)
             return means, covariances, dict.fromkeys(
                 ("gp_variance_min", "gp_variance_max", "gp_variance_bound_max",
-                 "gp_variance_exact"), 0.0)
+                 "gp_variance_exact", "entropy_mean"), 0.0)
         queries = (contexts - policy.context_mean) / policy.context_std
         with threadpool_limits(self.config.gp_solve_threads, user_api="blas"):
             mean_y, variance, bound = policy.gp.predict(queries)
-        means = policy.theta_mean + policy.theta_scale * mean_y
+        means = policy.prior_mean(queries) + policy.theta_scale * mean_y
         q, d = means.shape
         covariances = np.zeros((q, d, d))
         diag = np.arange(d)
-        covariances[:, diag, diag] = policy.theta_scale**2 * variance[:, None]
+        covariances[:, diag, diag] = (policy.exploration_scale * policy.theta_scale**2
+                                      * variance[:, None])
+        entropy = 0.5 * np.sum(np.log(2.0 * np.pi * np.e * covariances[:, diag, diag]), axis=1)
         return means, covariances, {
+            "entropy_mean": float(entropy.mean()),
             "gp_variance_min": float(variance.min()), "gp_variance_max": float(variance.max()),
             "gp_variance_bound_max": float(bound.max()),
             "gp_variance_exact": float(np.sum(bound == 0)),
@@ -238,7 +337,7 @@ class EagerLearner(Learner):
         """Warm starts: the global weighting's state and the GP hyperparameters xi."""
         state: dict[str, Any] = {f"global_{k}": v for k, v in self.weighting.state_dict().items()}
         state["gp_xi"] = self.xi.tolist()
-        return state
+        return {**state, **self.generations.state_dict()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what ``state_dict`` returned."""
@@ -246,3 +345,4 @@ class EagerLearner(Learner):
         self.weighting.load_state_dict(
             {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)})
         self.xi = np.asarray(state["gp_xi"], dtype=np.float64)
+        self.generations.load_state_dict(state)
