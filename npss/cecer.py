@@ -64,6 +64,22 @@ def whitened_eigenvalues(sample_cov: Array, old_chol: Array) -> Array:
     return np.maximum(np.linalg.eigvalsh(whitened), 0.0)
 
 
+def clip_expansion(
+    sample_cov: Array, old_chol: Array, max_expansion: float
+) -> tuple[Array, Array]:
+    """(S', tau') with the whitened eigenvalues of S clipped at ``max_expansion``:
+    S' = L U diag(min(tau, max_expansion)) U^T L^T, so that no direction of Sigma(lambda) grows
+    by more than that factor (in variance) over Sigma_old; 1 = shrink-only."""
+    inverse = triangular_inverse(old_chol)
+    whitened = inverse @ sample_cov @ np.swapaxes(inverse, 1, 2)
+    whitened = 0.5 * (whitened + np.swapaxes(whitened, 1, 2))
+    tau, vectors = np.linalg.eigh(whitened)
+    tau = np.clip(tau, 0.0, max_expansion)
+    root = old_chol @ vectors
+    clipped = (root * tau[:, None, :]) @ np.swapaxes(root, 1, 2)
+    return 0.5 * (clipped + np.swapaxes(clipped, 1, 2)), tau
+
+
 def entropy_change(lam: Array, tau: Array) -> Array:
     """H(Sigma(lambda)) - H(Sigma_old) = 1/2 sum_k log(1 + lambda (tau_k - 1)): lam (Q,), tau
     (Q, D) -> (Q,)."""
@@ -91,6 +107,7 @@ def cecer(
     gamma: Array,
     old_chol: Array | None = None,
     steps: int = BISECTION_STEPS,
+    max_expansion: float = np.inf,
 ) -> CecerResult:
     """CECER for Q queries.
 
@@ -101,6 +118,8 @@ def cecer(
     gamma : (Q,) or scalar entropy reduction per update, nats, >= 0.
     old_chol : (Q, D, D) lower Cholesky factors of old_cov, if the caller has them.
     steps : bisection steps on [0, 1 - 1e-12].
+    max_expansion : if finite, S is replaced by S' of ``clip_expansion`` (the whitened
+        eigenvalues clipped at this factor) before the interpolation.
     """
     sample_cov = np.asarray(sample_cov, dtype=np.float64)
     old_cov = np.asarray(old_cov, dtype=np.float64)
@@ -117,7 +136,10 @@ def cecer(
             old_chol = np.linalg.cholesky(old_cov)
         except np.linalg.LinAlgError as error:
             raise ValueError("cecer: old_cov must be positive definite") from error
-    tau = whitened_eigenvalues(sample_cov, old_chol)
+    if np.isfinite(max_expansion):
+        sample_cov, tau = clip_expansion(sample_cov, old_chol, float(max_expansion))
+    else:
+        tau = whitened_eigenvalues(sample_cov, old_chol)
     lam = cecer_lambda(tau, gamma, steps)
     covariance = lam[:, None, None] * sample_cov + (1.0 - lam)[:, None, None] * old_cov
     covariance = 0.5 * (covariance + np.swapaxes(covariance, 1, 2))

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from npss.cecer import BISECTION_STEPS, cecer
+from npss.cecer import BISECTION_STEPS, CecerResult, cecer
 from npss.locality import Locality, adaptive_locality
 from npss.preprocessing import box_normalise, linear_features, standardise_returns
 from npss.regression import (
@@ -47,6 +47,7 @@ from npss.samples import Array, Samples
 
 ENTROPY_REFERENCES = ("previous", "memory")
 ENTROPY_TARGETS = ("covariance", "entropy")
+ENTROPY_RULES = ("bound", "schedule")
 
 
 @dataclass(frozen=True)
@@ -92,6 +93,25 @@ class LocalFitConfig:
     (the q-weighted mean of the reference samples' own entropies) - gamma, which removes the
     Jensen gap of averaging covariances of neighbouring contexts (the interpolation reference
     stays Sigma_old(c*)). Default (not from the paper), see docs/ablations.md."""
+    entropy_rule: str = "bound"
+    """"bound": CECER as published, the entropy falls by at most gamma (lambda = 1 when the
+    sample covariance S already loses less); "schedule": in addition, a Sigma* whose entropy
+    stays above the target H_tgt (lambda = 1) is scaled by exp(2 (H_tgt - H) / D), so the
+    entropy falls by exactly gamma per iteration. Default (not from the paper), measured on the
+    hole task (docs/ablations.md)."""
+    entropy_uniform_share: float = 0.0
+    """Share of the entropy drop gamma taken by scaling the whole covariance, the rest by CECER:
+    Sigma* = exp(-2 share gamma / D) CECER(S, Sigma_old(c*), (1 - share) gamma). CECER lowers the
+    entropy only where S is narrower than Sigma_old; a direction where the weighted neighbours
+    spread as widely as the old policy (on the hole task the goal angles) never shrinks, and
+    the uniform part shrinks every direction alike, as the step size of CMA-ES does. 0 is CECER
+    as published. Default (not from the paper), docs/ablations.md."""
+    cecer_max_expansion: float = float("inf")
+    """Largest factor by which CECER may grow the variance of any direction over Sigma_old(c*)
+    (the whitened eigenvalues of S are clipped at it; inf: CECER as published, 1: shrink-only).
+    CECER fixes only the total entropy: it may pay for an expansion along the directions where
+    S is wide (on the hole task the goal angles, where neighbouring good solutions differ) by
+    collapsing others. Default (not from the paper), docs/ablations.md."""
     fit_threads: int = 1
     """BLAS threads of the local fit (0: the BLAS default). Default (not from the paper):
     measured on this 2-core machine, 2 threads made the memory learner's ask ~10 % faster when
@@ -110,6 +130,15 @@ class LocalFitConfig:
         if self.entropy_target not in ENTROPY_TARGETS:
             raise ValueError(f"learner.entropy_target must be one of {ENTROPY_TARGETS}, "
                              f"got {self.entropy_target!r}")
+        if not 0.0 <= float(self.entropy_uniform_share) <= 1.0:
+            raise ValueError("learner.entropy_uniform_share must lie in [0, 1], got "
+                             f"{self.entropy_uniform_share}")
+        if not float(self.cecer_max_expansion) >= 1.0:
+            raise ValueError("learner.cecer_max_expansion must be >= 1, got "
+                             f"{self.cecer_max_expansion}")
+        if self.entropy_rule not in ENTROPY_RULES:
+            raise ValueError(f"learner.entropy_rule must be one of {ENTROPY_RULES}, "
+                             f"got {self.entropy_rule!r}")
         if int(self.fit_threads) < 0:
             raise ValueError(f"learner.fit_threads must be >= 0, got {self.fit_threads}")
         parent = getattr(super(), "__post_init__", None)
@@ -261,6 +290,22 @@ def slope_ridge(gram: Array, offsets: Array, ridge_scale: float) -> Array:
     return ridge_scale * np.maximum(spread, 0.0) / offsets.shape[1]
 
 
+def scale_entropy(result: CecerResult, drop: Array, dim: int) -> CecerResult:
+    """Sigma -> exp(-2 drop / D) Sigma: the entropy falls by ``drop`` (Q,) in every row."""
+    factor = np.exp(-2.0 * drop / dim)
+    return CecerResult(lam=result.lam, covariance=result.covariance * factor[:, None, None],
+                       entropy=result.entropy - drop, old_entropy=result.old_entropy)
+
+
+def scale_to_target(result: CecerResult, gamma: Array, dim: int) -> CecerResult:
+    """The "schedule" rule: rows whose entropy lies above H(Sigma_old) - gamma are scaled down to
+    it (Sigma -> k Sigma changes the entropy by D/2 log k)."""
+    excess = np.maximum(result.entropy - (result.old_entropy - gamma), 0.0)
+    factor = np.exp(-2.0 * excess / dim)
+    return CecerResult(lam=result.lam, covariance=result.covariance * factor[:, None, None],
+                       entropy=result.entropy - excess, old_entropy=result.old_entropy)
+
+
 def reference_weights(q: Array, newest: int, reference: str) -> tuple[slice, Array]:
     """The rows of the memory that Sigma_old(c*) averages and their weights (m, rows): all rows
     with q itself ("memory"), or the newest ``newest`` rows with q renormalised over them
@@ -311,8 +356,13 @@ def _fit_local(
         mean_log_det = reference[:, finite] @ log_dets[finite]
         mean_log_det /= np.maximum(reference[:, finite].sum(axis=1), np.finfo(float).tiny)
         gap = np.maximum(0.5 * (old_log_det - mean_log_det), 0.0)  # Jensen: log det is concave
-    result = cecer(fit.covariance, old_cov, gamma + gap, old_chol,
-                   config.cecer_bisection_steps)
+    share = float(config.entropy_uniform_share)
+    result = cecer(fit.covariance, old_cov, (1.0 - share) * gamma + gap, old_chol,
+                   config.cecer_bisection_steps, float(config.cecer_max_expansion))
+    if share > 0:
+        result = scale_entropy(result, share * gamma, dim)
+    if config.entropy_rule == "schedule":
+        result = scale_to_target(result, gamma + gap, dim)
     return LocalPolicies(
         mean=mean,
         covariance=result.covariance,

@@ -79,3 +79,24 @@ def test_unknown_reference_is_rejected() -> None:
     with pytest.raises(ValueError, match="learner.return_transform"):
         npss.make_learner("hybrid", task, return_transform="log")
 
+
+def test_shrink_only_cecer_never_grows_a_direction() -> None:
+    from npss.cecer import cecer
+
+    rng = np.random.default_rng(3)
+    a = rng.standard_normal((5, 4, 4))
+    old = a @ np.swapaxes(a, 1, 2) + 0.5 * np.eye(4)
+    b = rng.standard_normal((5, 4, 6))
+    sample = 3.0 * b @ np.swapaxes(b, 1, 2) / 6  # wider than old in some directions
+    result = cecer(sample, old, 0.3, max_expansion=1.0)
+    chol = np.linalg.cholesky(old)
+    inverse = np.linalg.inv(chol)
+    whitened = inverse @ result.covariance @ np.swapaxes(inverse, 1, 2)
+    assert np.all(np.linalg.eigvalsh(whitened) <= 1.0 + 1e-9)
+    dets = np.linalg.slogdet(result.covariance)[1] - np.linalg.slogdet(old)[1]
+    np.testing.assert_allclose(0.5 * dets, -0.3, atol=1e-6)  # the entropy target still holds
+
+
+def test_uniform_share_keeps_the_total_drop() -> None:
+    drops, lam = realised_drops("memory", entropy_uniform_share=0.5)
+    assert abs(drops[lam < 0.99].mean() / (GAMMA_PER_DIM * 10) - 1.0) < 0.1, drops
