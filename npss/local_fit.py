@@ -56,14 +56,16 @@ class LocalFitConfig:
 
     gamma_per_dim: float = 0.02
     """CECER entropy reduction per update, gamma = gamma_per_dim * D nats (0.6 for the 30-D hole
-    task, 0.08 for the 4-D cart-pole policy). Default (not from the paper), measured: the bound is
-    relative to Sigma_old(c*) = sum_i q_i Sigma_i, which averages the covariances of all
-    keep / per_iteration = 5 generations in the memory and so lags the current policy; at the
-    spec's 0.005 per dimension the searched entropy fell by only ~0.04 nats per iteration on the
-    hole task (sigma / 2 over 500 iterations, not the intended / 12), exploration noise kept
-    ~35 % of the episodes colliding and the tip distance fell from 2.0 m to 1.0 m in 85
-    iterations. At 0.02 it falls ~0.115 nats per iteration (2.0 -> 0.24 m in 110 iterations);
-    cart-pole (3 trials x 100 iterations) learned as fast or faster."""
+    task, 0.08 for the 4-D cart-pole policy). Default (not from the paper), measured
+    (docs/ablations.md): against the previous policy (``entropy_reference``, ``entropy_target``)
+    the realised drop follows gamma where CECER binds (the old reference over all 5 stored
+    generations realised ~0.11 nats per iteration of 0.6 on the hole task). 0.02 trades the two
+    tasks: on cart-pole (2 trials x 100 iterations) the final exploratory return was 496.7
+    (memory) and 499.6 (hybrid) at 0.02 but 488.2 and 489.4 at 0.01; on the hole task (2 trials
+    x 150 iterations) 0.01 ended with a better held-out distance (memory 0.141 m against 0.215 m)
+    at the same collision rate (0.25 against 0.28). For the hole task alone 0.01 (0.3 nats per
+    iteration, ~150 nats over 500 iterations, about what the goal angles need to fall from 0.2
+    rad to a few mrad) is the better choice."""
     ridge_scale: float = 1e-4
     """Slope ridge rho = ridge_scale * tr(G_slope) / d_c. Default (not from the paper): scale-aware,
     keeps the 1 + d_c normal equations regular for collinear neighbourhoods (spec Sec. 9 item 6)."""

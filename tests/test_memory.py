@@ -38,8 +38,12 @@ def log_det(matrix: np.ndarray) -> float:
     return value if sign > 0 else -np.inf
 
 
-def reference_policy(samples: Samples, task, query: np.ndarray, weights_of, gamma: float):
-    """One query, written out directly (spec Sec. 6.3 steps 1-6, query-centred regression)."""
+def reference_policy(samples: Samples, task, query: np.ndarray, weights_of, gamma: float,
+                     target: str = "entropy"):
+    """One query, written out directly (spec Sec. 6.3 steps 1-6, query-centred regression).
+    Every sample is in the newest generation here (one tell), so the reference covariance
+    averages all of them; ``target`` "covariance" aims at log det of that average minus 2 gamma,
+    "entropy" at the q-weighted mean of the samples' own log dets minus 2 gamma."""
     low, high = task.context_low, task.context_high
     contexts = (samples.contexts - low) / (high - low)
     c_star = (query - low) / (high - low)
@@ -59,7 +63,10 @@ def reference_policy(samples: Samples, task, query: np.ndarray, weights_of, gamm
     residuals = samples.thetas - x @ beta
     sample_cov = (p[:, None] * residuals).T @ residuals
     old = np.einsum("i,ijk->jk", q, samples.covariances)
-    target = log_det(old) - 2 * gamma
+    if target == "covariance":
+        target = log_det(old) - 2 * gamma
+    else:
+        target = q @ np.array([log_det(c) for c in samples.covariances]) - 2 * gamma
     lam = 1.0 if log_det(sample_cov) >= target else brentq(
         lambda a: log_det(a * sample_cov + (1 - a) * old) - target, 0.0, 1 - 1e-12, xtol=1e-14
     )
@@ -92,17 +99,19 @@ def hybrid_weights(learner):
     return lambda q, contexts: q * d / np.sum(q * d)
 
 
+@pytest.mark.parametrize("target", ["entropy", "covariance"])
 @pytest.mark.parametrize("name", LOCAL_LEARNERS)
-def test_matches_the_per_query_reference(name: str) -> None:
+def test_matches_the_per_query_reference(name: str, target: str) -> None:
     task = npss.make_task("quadratic", param_dim=5, context_dim=2)
     samples = memory_samples(task, 400, seed=0)
-    learner = make(name, task)
+    learner = make(name, task, entropy_target=target)
     learner.tell(samples)
     queries = np.array([[0.0, 0.0], [0.9, -0.95], [-1.0, 1.0], [0.3, 0.7]])
     proposals = learner.ask(queries, np.random.default_rng(1))
     weights_of = local_dual_weights(samples, 1.0) if name == "memory" else hybrid_weights(learner)
     for j, query in enumerate(queries):
-        mean, cov = reference_policy(samples, task, query, weights_of, learner.config.gamma_per_dim * 5)
+        mean, cov = reference_policy(samples, task, query, weights_of,
+                                     learner.config.gamma_per_dim * 5, target)
         np.testing.assert_allclose(proposals.means[j], mean, rtol=1e-5, atol=1e-5)
         np.testing.assert_allclose(proposals.covariances[j], cov, rtol=1e-4, atol=1e-7)
 
