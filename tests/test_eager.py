@@ -52,7 +52,8 @@ def test_tell_and_ask_contract(rng):
 
 def test_policy_is_the_weighted_gp(rng):
     """The mean and covariance of ask equal scikit-learn's GP with alpha = sigma_n^2 / (n p)."""
-    task, learner, samples = make(rng, gp_variance_landmarks=0, exploration_control="none")
+    task, learner, samples = make(rng, gp_variance_landmarks=0, exploration_control="none",
+                                 gp_prior_mean="constant")
     learner.tell(samples)
     p, _ = GlobalWeighting(learner.config, task.context_low, task.context_high)(
         samples.contexts, samples.returns)  # a fresh weighting repeats the learner's first call

@@ -19,9 +19,14 @@ generation (the samples the previous policy drew, found by ``GenerationTracker``
 entropy of those samples' own covariances minus gamma = gamma_per_dim * D::
 
     H_raw(c) = 1/2 sum_j log(2 pi e s_j^2 sigma_*^2(c)),   H_prev = mean_i H(Sigma_i), i newest
-    log kappa = 2 (H_prev - gamma - mean_i H_raw(c_i)) / D
+    log kappa = 2 (H_prev - gamma - mean_r H_raw(c_r)) / D
 
-so the proposals' entropy falls by gamma per iteration while the GP keeps the shape (per dimension
+where H_raw is averaged over a fixed set of REFERENCE_CONTEXTS contexts drawn from the task's
+context distribution (seeded, so runs and resumptions agree): like the previous policy's queries,
+they are not training points, at which the GP variance would be smaller (measured: evaluating
+H_raw at the newest samples' own contexts let the proposals' entropy *rise* 0.6 nats per
+iteration at lengthscale 0.3). So the proposals' entropy falls by gamma per iteration while the GP
+keeps the shape (per dimension
 s_j, and the context dependence sigma_*^2(c), "determined by density of data"). With "none",
 kappa = 1: the exploration is the ML-II predictive variance, which does not shrink (ML-II keeps
 sigma_n near the weighted spread of theta).
@@ -41,6 +46,10 @@ from npss.learners.base import Learner, Timer
 from npss.local_fit import GenerationTracker
 from npss.preprocessing import standardise_contexts
 from npss.samples import Array, Samples
+
+#: Contexts (drawn once, seeded) at which the controlled exploration compares entropies.
+REFERENCE_CONTEXTS = 500
+REFERENCE_SEED = 20160901
 
 FALLBACKS = ("none", "previous hyperparameters", "previous policy", "initial distribution")
 
@@ -90,18 +99,26 @@ class EagerConfig(GlobalWeightingConfig):
     """"entropy": the predictive covariance is scaled by kappa so that the proposals' entropy
     drops by gamma_per_dim * D nats per iteration against the previous policy's (module
     docstring); "none": the unscaled ML-II predictive covariance. Default (not from the paper),
-    measured on the hole task (docs/ablations.md): with "none" the exploration never shrinks,
-    ML-II keeps sigma_n ~ 0.6-1.15 in standardised units, and a quarter of the exploratory
-    episodes keep colliding."""
-    gp_prior_mean: str = "constant"
+    measured (docs/ablations.md): with "none" the exploration never shrinks (ML-II keeps
+    sigma_n ~ 0.6-1.15 in standardised units); on cart-pole the final exploratory return was
+    413.6 (previous defaults, 5 trials) and 500.0 with the control (2 trials)."""
+    gp_prior_mean: str = "linear"
     """The GP's prior mean: "constant", the weighted mean theta_p (spec Sec. 5.6), or "linear",
     a weighted least-squares fit theta ~ b + A^T c~ on which the GP models the residuals (and
     s_j is the weighted std of those residuals, so the exploration shape no longer carries the
-    context dependence of theta). Default (not from the paper), docs/ablations.md."""
+    context dependence of theta). Default (not from the paper), measured (docs/ablations.md):
+    the GP's lengthscales sit at their lower bound (1 standardised unit, ~0.58 m of hole
+    position) and pull the mean towards a constant, while the optimal parameters change strongly
+    with the hole position; with the linear prior the held-out distance on the hole task was
+    0.626 m at iteration 140 against 0.819 m at 150 (1 trial each), and the cart-pole final
+    exploratory return 500.0 (2 trials). On the quadratic task (a sinusoidal optimum) it was a
+    little slower (held-out return -1.47 against -0.81 after 15 iterations, 1 seed)."""
     gamma_per_dim: float = 0.02
     """Entropy drop per iteration of the controlled exploration, gamma = gamma_per_dim * D nats;
     the same rate as the memory-based and hybrid learners' CECER bound. Default (not from the
-    paper), docs/ablations.md."""
+    paper), measured (docs/ablations.md): the realised drop is gamma (0.60 of 0.6 on the hole
+    task, 0.080 of 0.08 on cart-pole, where the final exploratory return rose from 413.6 to
+    500.0)."""
     gp_threads: int = 1
     """BLAS threads for ML-II on the subsample; default 1: on the 2-core machine one NLML
     evaluation (n = 1000) took 0.06 s with 1 thread and 0.25 s with 2 (other work running)."""
@@ -226,6 +243,8 @@ class EagerLearner(Learner):
                                          tuple(cfg.gp_noise_std_bounds)], dtype=np.float64))
         self.policy: EagerPolicy | None = None
         self.generations = GenerationTracker()
+        self.reference_contexts = task.sample_contexts(
+            REFERENCE_CONTEXTS, np.random.default_rng(REFERENCE_SEED))
 
     def _tell(self, samples: Samples, timer: Timer) -> dict[str, float]:
         with timer("t_weighting"):
@@ -294,7 +313,7 @@ class EagerLearner(Learner):
         sign, log_dets = np.linalg.slogdet(samples.covariances[-newest:])
         previous = float(np.mean(constant + 0.5 * log_dets[sign > 0])) if np.any(sign > 0) \
             else float("nan")
-        contexts = (samples.contexts[-newest:] - policy.context_mean) / policy.context_std
+        contexts = (self.reference_contexts - policy.context_mean) / policy.context_std
         _, variance, _ = policy.gp.predict(contexts)
         raw = float(np.mean(constant + np.sum(np.log(theta_scale)) + 0.5 * dim * np.log(variance)))
         gamma = float(self.config.gamma_per_dim) * dim
