@@ -9,8 +9,13 @@ hybrid) and the locality q (Q, n)::
 
     x_i = [1, c^_i - c-bar],  beta = (X^T P X + rho J)^{-1} X^T P Theta,  mu(c*) = beta^T x*
     rho = ridge_scale tr(sum_i p_i (c^_i - c^*)(c^_i - c^*)^T) / d_c      (slope only)
-    S = sum_i p_i r_i r_i^T around the new fit,  Sigma_old(c*) = sum_i q_i Sigma_i
+    S = sum_i p_i r_i r_i^T around the new fit,  Sigma_old(c*) = sum_{i in G} q_i Sigma_i / q(G)
     Sigma* = CECER(S, Sigma_old(c*), gamma)
+
+G, the reference set of the entropy bound (``entropy_reference``), is the newest generation of
+the memory, the samples the previous policy drew ("previous", the default), or every stored sample
+("memory", the reconstruction of the local CECER papers); see ``LocalFitConfig``.
+``GenerationTracker`` finds the newest generation from consecutive memories.
 
 The query-independent rows x_i give the same slope and mean as the query-centred form because the
 intercept is not penalised (docs/algorithms.md#sec-6.3 step 3), so every moment is one GEMM shared
@@ -19,6 +24,7 @@ by all queries.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, fields
@@ -27,7 +33,7 @@ from typing import Any
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from npss.fitting.cecer import BISECTION_STEPS, cecer
+from npss.fitting.cecer import BISECTION_STEPS, CecerResult, cecer
 from npss.fitting.regression import (
     PSD_TOLERANCE,
     Design,
@@ -40,6 +46,10 @@ from npss.preprocessing import box_normalise, linear_features, standardise_retur
 from npss.samples import Array, Samples
 from npss.weighting.locality import Locality, adaptive_locality
 
+ENTROPY_REFERENCES = ("previous", "memory")
+ENTROPY_TARGETS = ("covariance", "entropy")
+ENTROPY_RULES = ("bound", "schedule")
+
 
 @dataclass(frozen=True)
 class LocalFitConfig:
@@ -48,14 +58,16 @@ class LocalFitConfig:
 
     gamma_per_dim: float = 0.02
     """CECER entropy reduction per update, gamma = gamma_per_dim * D nats (0.6 for the 30-D hole
-    task, 0.08 for the 4-D cart-pole policy). Default (not from the paper), measured: the bound is
-    relative to Sigma_old(c*) = sum_i q_i Sigma_i, which averages the covariances of all
-    keep / per_iteration = 5 generations in the memory and so lags the current policy; at the
-    earlier 0.005 per dimension the searched entropy fell by only ~0.04 nats per iteration on the
-    hole task (sigma / 2 over 500 iterations, not the intended / 12), exploration noise kept
-    ~35 % of the episodes colliding and the tip distance fell from 2.0 m to 1.0 m in 85
-    iterations. At 0.02 it falls ~0.115 nats per iteration (2.0 -> 0.24 m in 110 iterations);
-    cart-pole (3 trials x 100 iterations) learned as fast or faster."""
+    task, 0.08 for the 4-D cart-pole policy). Default (not from the paper), measured
+    (docs/ablations.md): against the previous policy (``entropy_reference``, ``entropy_target``)
+    the realised drop follows gamma where CECER binds (the old reference over all 5 stored
+    generations realised ~0.11 nats per iteration of 0.6 on the hole task). 0.02 trades the two
+    tasks: on cart-pole (2 trials x 100 iterations) the final exploratory return was 496.7
+    (memory) and 499.6 (hybrid) at 0.02 but 488.2 and 489.4 at 0.01; on the hole task (2 trials
+    x 150 iterations) 0.01 ended with a better held-out distance (memory 0.141 m against 0.215 m)
+    at the same collision rate (0.25 against 0.28). For the hole task alone 0.01 (0.3 nats per
+    iteration, ~150 nats over 500 iterations, about what the goal angles need to fall from 0.2
+    rad to a few mrad) is the better choice."""
     ridge_scale: float = 1e-4
     """Slope ridge rho = ridge_scale * tr(G_slope) / d_c. Default (not from the paper): scale-aware,
     keeps the 1 + d_c normal equations regular for collinear neighbourhoods
@@ -73,6 +85,40 @@ class LocalFitConfig:
     cecer_bisection_steps: int = BISECTION_STEPS
     """Bisection steps for the CECER lambda on [0, 1 - 1e-12]. Default (not from the paper):
     50 halvings resolve lambda to ~1e-15 (docs/algorithms.md#sec-10)."""
+    entropy_reference: str = "previous"
+    """Which stored covariances Sigma_old(c*), the reference of the entropy bound, averages (with
+    the locality weights q, renormalised): "previous", the newest generation of the memory (the
+    samples drawn by the previous policy), or "memory", every stored sample (the reconstruction
+    of the local CECER papers, 5 generations at keep / per_iteration = 5). Default (not from the
+    paper), measured on the hole task (docs/ablations.md): with "memory" the bound lags the
+    policy, because a q-average over 5 generations (and log det of an average exceeds the
+    average log det) sits ~2 generations back, so the proposals' entropy fell only ~0.12 nats
+    per iteration at a bound of 0.6; with "previous" the realised drop follows the bound."""
+    entropy_target: str = "entropy"
+    """The target entropy of CECER: "covariance", H(Sigma_old(c*)) - gamma, or "entropy",
+    (the q-weighted mean of the reference samples' own entropies) - gamma, which removes the
+    Jensen gap of averaging covariances of neighbouring contexts (the interpolation reference
+    stays Sigma_old(c*)). Default (not from the paper), see docs/ablations.md."""
+    entropy_rule: str = "bound"
+    """"bound": CECER as published, the entropy falls by at most gamma (lambda = 1 when the
+    sample covariance S already loses less); "schedule": in addition, a Sigma* whose entropy
+    stays above the target H_tgt (lambda = 1) is scaled by exp(2 (H_tgt - H) / D), so the
+    entropy falls by exactly gamma per iteration. Default (not from the paper), measured on the
+    hole task (docs/ablations.md)."""
+    entropy_uniform_share: float = 0.0
+    """Share of the entropy drop gamma taken by scaling the whole covariance, the rest by CECER:
+    Sigma* = exp(-2 share gamma / D) CECER(S, Sigma_old(c*), (1 - share) gamma). CECER lowers the
+    entropy only where S is narrower than Sigma_old; a direction where the weighted neighbours
+    spread as widely as the old policy (on the hole task the goal angles) never shrinks, and
+    the uniform part shrinks every direction alike, as the step size of CMA-ES does. 0 is CECER
+    as published. Default (not from the paper), docs/ablations.md."""
+    cecer_max_expansion: float = 0.0
+    """Largest factor by which CECER may grow the variance of any direction over Sigma_old(c*)
+    (the whitened eigenvalues of S are clipped at it; 0: no limit, CECER as published; 1:
+    shrink-only; config values must be finite, so 0 stands for infinity).
+    CECER fixes only the total entropy: it may pay for an expansion along the directions where
+    S is wide (on the hole task the goal angles, where neighbouring good solutions differ) by
+    collapsing others. Default (not from the paper), docs/ablations.md."""
     fit_threads: int = 1
     """BLAS threads of the local fit (0: the BLAS default). Default (not from the paper):
     measured on this 2-core machine, 2 threads made the memory learner's ask ~10 % faster when
@@ -85,6 +131,21 @@ class LocalFitConfig:
         for key in ("query_chunk", "cecer_bisection_steps"):
             if int(getattr(self, key)) < 1:
                 raise ValueError(f"learner.{key} must be >= 1, got {getattr(self, key)}")
+        if self.entropy_reference not in ENTROPY_REFERENCES:
+            raise ValueError(f"learner.entropy_reference must be one of {ENTROPY_REFERENCES}, "
+                             f"got {self.entropy_reference!r}")
+        if self.entropy_target not in ENTROPY_TARGETS:
+            raise ValueError(f"learner.entropy_target must be one of {ENTROPY_TARGETS}, "
+                             f"got {self.entropy_target!r}")
+        if not 0.0 <= float(self.entropy_uniform_share) <= 1.0:
+            raise ValueError("learner.entropy_uniform_share must lie in [0, 1], got "
+                             f"{self.entropy_uniform_share}")
+        if not (float(self.cecer_max_expansion) == 0.0 or float(self.cecer_max_expansion) >= 1.0):
+            raise ValueError("learner.cecer_max_expansion must be 0 (no limit) or >= 1, got "
+                             f"{self.cecer_max_expansion}")
+        if self.entropy_rule not in ENTROPY_RULES:
+            raise ValueError(f"learner.entropy_rule must be one of {ENTROPY_RULES}, "
+                             f"got {self.entropy_rule!r}")
         if int(self.fit_threads) < 0:
             raise ValueError(f"learner.fit_threads must be >= 0, got {self.fit_threads}")
         parent = getattr(super(), "__post_init__", None)
@@ -97,7 +158,9 @@ class MemoryArrays:
     """Query-independent arrays of the memory (computed in ``tell``): box-normalised contexts c^
     (n, d_c), their mean c-bar (d_c,), dual features phi = c^ - c-bar (n, d_c), standardised
     returns (n,) and whether they were degenerate, the regression design on x = [1, c^ - c-bar],
-    and the stored covariances packed (n, D (D + 1) / 2)."""
+    the stored covariances packed (n, D (D + 1) / 2), the size of the newest generation (the
+    last ``newest`` rows), and the stored covariances' log determinants (n,) (None unless the
+    entropy target needs them)."""
 
     contexts: Array
     centre: Array
@@ -106,13 +169,16 @@ class MemoryArrays:
     degenerate: bool
     design: Design
     packed_covariances: Array
+    newest: int = 0
+    log_dets: Array | None = None
 
 
 @dataclass(frozen=True)
 class LocalPolicies:
     """Local Gaussians for m queries: mean (m, D), covariance Sigma* (m, D, D), CECER lambda,
     entropy and old entropy (m,), old_jittered (Sigma_old(c*) needed jitter) and psd_recomputed
-    (m,) bool, and the slope ridge (m,)."""
+    (m,) bool, the slope ridge (m,), and the Jensen gap added to gamma by the "entropy" target
+    (m,) (0 otherwise)."""
 
     mean: Array
     covariance: Array
@@ -122,13 +188,26 @@ class LocalPolicies:
     old_jittered: np.ndarray
     psd_recomputed: np.ndarray
     ridge: Array
+    target_gap: Array
 
 
-def prepare_memory(samples: Samples, low: Array, high: Array) -> MemoryArrays:
-    """The query-independent precomputation over the memory (cheap, done once per ``tell``)."""
+def prepare_memory(
+    samples: Samples, low: Array, high: Array, newest: int | None = None,
+    log_dets: bool = False, return_transform: str = "none",
+) -> MemoryArrays:
+    """The query-independent precomputation over the memory (cheap, done once per ``tell``):
+    ``newest`` rows form the newest generation (None: all), ``log_dets`` also computes log det
+    Sigma_i of every stored covariance, ``return_transform`` is applied to the returns before
+    they are standardised (``npss.preprocessing.transform_returns``)."""
+    n = len(samples)
+    newest = n if newest is None else int(min(max(newest, 1), n))
+    dets = None
+    if log_dets:
+        sign, dets = np.linalg.slogdet(samples.covariances)
+        dets = np.where(sign > 0, dets, -np.inf)
     contexts = box_normalise(samples.contexts, low, high)
     features = linear_features(contexts)
-    returns, degenerate = standardise_returns(samples.returns)
+    returns, degenerate = standardise_returns(samples.returns, return_transform)
     inputs = np.concatenate([np.ones((len(samples), 1)), features], axis=1)
     return MemoryArrays(
         contexts=contexts,
@@ -138,7 +217,43 @@ def prepare_memory(samples: Samples, low: Array, high: Array) -> MemoryArrays:
         degenerate=degenerate,
         design=prepare_design(inputs, samples.thetas),
         packed_covariances=pack(samples.covariances),
+        newest=newest,
+        log_dets=dets,
     )
+
+
+class GenerationTracker:
+    """Finds the newest generation of the FIFO memory, the samples drawn by the previous policy,
+    without knowing the schedule: ``update(samples)`` locates the row that was newest in the
+    previous memory (the marker: its return and the first and last entries of its theta, compared
+    exactly) and counts the rows after it. With no marker (the first ``tell``: the memory is the
+    initial batch, one generation) or no match (the whole memory was replaced) every row is
+    newest. The marker is part of the learner's state (plain floats), so a resumed run finds the
+    same generation."""
+
+    KEYS = ("generation_marker_return", "generation_marker_first", "generation_marker_last")
+
+    def __init__(self) -> None:
+        self.marker = (math.nan, math.nan, math.nan)
+
+    def update(self, samples: Samples) -> int:
+        """The size of the newest generation of ``samples``; remembers its newest row."""
+        n, newest = len(samples), len(samples)
+        ret, first, last = self.marker
+        hits = np.flatnonzero((samples.returns == ret) & (samples.thetas[:, 0] == first)
+                              & (samples.thetas[:, -1] == last))
+        if hits.size:
+            newest = max(n - 1 - int(hits[-1]), 1)
+        self.marker = (float(samples.returns[-1]), float(samples.thetas[-1, 0]),
+                       float(samples.thetas[-1, -1]))
+        return newest
+
+    def state_dict(self) -> dict[str, float]:
+        return dict(zip(self.KEYS, self.marker, strict=True))
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if all(key in state for key in self.KEYS):
+            self.marker = tuple(float(state[key]) for key in self.KEYS)
 
 
 def query_chunks(count: int, size: int) -> list[slice]:
@@ -165,6 +280,39 @@ def slope_ridge(gram: Array, offsets: Array, ridge_scale: float) -> Array:
     return ridge_scale * np.maximum(spread, 0.0) / offsets.shape[1]
 
 
+def scale_entropy(result: CecerResult, drop: Array, dim: int) -> CecerResult:
+    """Sigma -> exp(-2 drop / D) Sigma: the entropy falls by ``drop`` (Q,) in every row."""
+    factor = np.exp(-2.0 * drop / dim)
+    return CecerResult(lam=result.lam, covariance=result.covariance * factor[:, None, None],
+                       entropy=result.entropy - drop, old_entropy=result.old_entropy)
+
+
+def scale_to_target(result: CecerResult, gamma: Array, dim: int) -> CecerResult:
+    """The "schedule" rule: rows whose entropy lies above H(Sigma_old) - gamma are scaled down to
+    it (Sigma -> k Sigma changes the entropy by D/2 log k)."""
+    excess = np.maximum(result.entropy - (result.old_entropy - gamma), 0.0)
+    factor = np.exp(-2.0 * excess / dim)
+    return CecerResult(lam=result.lam, covariance=result.covariance * factor[:, None, None],
+                       entropy=result.entropy - excess, old_entropy=result.old_entropy)
+
+
+def reference_weights(q: Array, newest: int, reference: str) -> tuple[slice, Array]:
+    """The rows of the memory that Sigma_old(c*) averages and their weights (m, rows): all rows
+    with q itself ("memory"), or the newest ``newest`` rows with q renormalised over them
+    ("previous"); a query whose newest rows carry no weight at all (all underflow, far from every
+    new sample) gets uniform weights over the newest generation."""
+    n = q.shape[1]
+    if reference == "memory" or newest >= n:
+        return slice(0, n), q
+    rows = slice(n - newest, n)
+    restricted = q[:, rows]
+    total = restricted.sum(axis=1)
+    empty = ~(total > 1e-300)
+    restricted = restricted / np.where(empty, 1.0, total)[:, None]
+    restricted[empty] = 1.0 / newest
+    return rows, restricted
+
+
 def fit_local(
     memory: MemoryArrays, weights: Array, q: Array, queries: Array, config: LocalFitConfig
 ) -> LocalPolicies:
@@ -187,10 +335,26 @@ def _fit_local(
     x_star = np.concatenate([np.ones((offsets.shape[0], 1)), offsets], axis=1)
     mean = np.einsum("mk,mkd->md", x_star, fit.beta)
     dim = mean.shape[1]
-    old_cov = unpack(q @ memory.packed_covariances, dim)
+    rows, reference = reference_weights(q, memory.newest, config.entropy_reference)
+    old_cov = unpack(reference @ memory.packed_covariances[rows], dim)
     old_chol, old_cov, old_jittered = old_cholesky(old_cov, config.jitter_scale)
-    result = cecer(fit.covariance, old_cov, config.gamma_per_dim * dim, old_chol,
-                   config.cecer_bisection_steps)
+    gamma = np.full(offsets.shape[0], config.gamma_per_dim * dim)
+    gap = np.zeros_like(gamma)
+    if config.entropy_target == "entropy" and memory.log_dets is not None:
+        old_log_det = 2.0 * np.log(np.diagonal(old_chol, axis1=1, axis2=2)).sum(axis=1)
+        log_dets = memory.log_dets[rows]
+        finite = np.isfinite(log_dets)
+        mean_log_det = reference[:, finite] @ log_dets[finite]
+        mean_log_det /= np.maximum(reference[:, finite].sum(axis=1), np.finfo(float).tiny)
+        gap = np.maximum(0.5 * (old_log_det - mean_log_det), 0.0)  # Jensen: log det is concave
+    share = float(config.entropy_uniform_share)
+    result = cecer(fit.covariance, old_cov, (1.0 - share) * gamma + gap, old_chol,
+                   config.cecer_bisection_steps,
+                   float(config.cecer_max_expansion) or np.inf)
+    if share > 0:
+        result = scale_entropy(result, share * gamma, dim)
+    if config.entropy_rule == "schedule":
+        result = scale_to_target(result, gamma + gap, dim)
     return LocalPolicies(
         mean=mean,
         covariance=result.covariance,
@@ -200,6 +364,7 @@ def _fit_local(
         old_jittered=old_jittered,
         psd_recomputed=fit.recomputed,
         ridge=ridge,
+        target_gap=gap,
     )
 
 
@@ -239,7 +404,7 @@ def fit_queries(
 
 FIT_DIAGNOSTICS = (
     "cecer_lambda_mean", "cecer_lambda_min", "entropy_mean", "entropy_drop_mean",
-    "old_jitter_count", "psd_recomputed", "ridge_median",
+    "old_jitter_count", "psd_recomputed", "ridge_median", "entropy_gap_mean",
 )
 
 
@@ -253,4 +418,18 @@ def fit_diagnostics(policies: LocalPolicies) -> dict[str, float]:
         "old_jitter_count": float(policies.old_jittered.sum()),
         "psd_recomputed": float(policies.psd_recomputed.sum()),
         "ridge_median": float(np.median(policies.ridge)),
+        "entropy_gap_mean": float(policies.target_gap.mean()),
     }
+
+
+def prepare_for_fit(
+    samples: Samples, low: Array, high: Array, tracker: GenerationTracker, config: Any
+) -> tuple[MemoryArrays, dict[str, float]]:
+    """``prepare_memory`` for a learner's ``tell``: the newest generation from ``tracker``, the
+    stored log determinants if the entropy target needs them; and the tell diagnostic
+    ``generation_size`` (rows in the newest generation)."""
+    newest = tracker.update(samples)
+    memory = prepare_memory(samples, low, high, newest,
+                            log_dets=config.entropy_target == "entropy",
+                            return_transform=getattr(config, "return_transform", "none"))
+    return memory, {"generation_size": float(memory.newest)}

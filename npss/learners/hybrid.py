@@ -78,7 +78,7 @@ class HybridLearner(LocallyWeightedLearner):
     Config: ClassVar[type] = HybridConfig
     diagnostic_keys: ClassVar[tuple[str, ...]] = (
         GlobalWeighting.diagnostic_keys
-        + LOCALITY_DIAGNOSTICS + WEIGHTING_DIAGNOSTICS + FIT_DIAGNOSTICS
+        + LOCALITY_DIAGNOSTICS + WEIGHTING_DIAGNOSTICS + FIT_DIAGNOSTICS + ("generation_size",)
     )
     # Alg. 3 weights globally in tell; the locality and u = q d belong to the fit here.
     weighting_phase: ClassVar[str] = "t_fitting"
@@ -104,12 +104,15 @@ class HybridLearner(LocallyWeightedLearner):
         return weighting_diagnostics(records)
 
     def state_dict(self) -> dict[str, Any]:
-        """The global weighting's warm starts (eta, selected l_V and lambda_V, call counter)."""
-        return {f"global_{key}": value for key, value in self.weighting.state_dict().items()}
+        """The generation marker and the global weighting's warm starts (eta, selected l_V and
+        lambda_V, call counter)."""
+        state = {f"global_{key}": value for key, value in self.weighting.state_dict().items()}
+        return {**super().state_dict(), **state}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what ``state_dict`` returned."""
         prefix = "global_"
+        super().load_state_dict(state)
         self.weighting.load_state_dict(
             {key[len(prefix):]: value for key, value in state.items() if key.startswith(prefix)}
         )

@@ -22,7 +22,13 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from npss.fitting.local_fit import MemoryArrays, fit_diagnostics, fit_queries, prepare_memory
+from npss.fitting.local_fit import (
+    GenerationTracker,
+    MemoryArrays,
+    fit_diagnostics,
+    fit_queries,
+    prepare_for_fit,
+)
 from npss.learners.base import Learner, Timer
 from npss.preprocessing import box_normalise
 from npss.samples import Array, Samples
@@ -30,8 +36,9 @@ from npss.weighting.locality import Locality
 
 
 class LocallyWeightedLearner(Learner):
-    """``tell`` keeps the memory's query-independent arrays (and, for hybrid, the global
-    weights); ``ask`` runs the per-query loop of :func:`npss.fitting.local_fit.fit_queries`."""
+    """``tell`` keeps the memory's query-independent arrays, with the newest generation (the
+    reference of the entropy bound, found by a ``GenerationTracker``), and, for hybrid, the global
+    weights; ``ask`` runs the per-query loop of :func:`npss.fitting.local_fit.fit_queries`."""
 
     #: The timer phase of the per-query fit weights: "t_weighting" or "t_fitting".
     weighting_phase: ClassVar[str]
@@ -39,10 +46,12 @@ class LocallyWeightedLearner(Learner):
     def __init__(self, task: Any, config: Any = None) -> None:
         super().__init__(task, config)
         self.memory: MemoryArrays | None = None
+        self.generations = GenerationTracker()
 
     def _tell(self, samples: Samples, timer: Timer) -> dict[str, float]:
-        self.memory = prepare_memory(samples, self.task.context_low, self.task.context_high)
-        return self._weigh_globally(samples, timer)
+        self.memory, diagnostics = prepare_for_fit(
+            samples, self.task.context_low, self.task.context_high, self.generations, self.config)
+        return {**self._weigh_globally(samples, timer), **diagnostics}
 
     def _weigh_globally(self, samples: Samples, timer: Timer) -> dict[str, float]:
         """The once-per-iteration weighting step (none for the memory-based learner)."""
@@ -67,3 +76,11 @@ class LocallyWeightedLearner(Learner):
                                         self._fit_weights, timer, self.weighting_phase)
         diagnostics = self._weighting_diagnostics(records)
         return policies.mean, policies.covariance, {**diagnostics, **fit_diagnostics(policies)}
+
+    def state_dict(self) -> dict[str, Any]:
+        """The newest-generation marker of the entropy reference."""
+        return self.generations.state_dict()
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what ``state_dict`` returned."""
+        self.generations.load_state_dict(state)

@@ -111,7 +111,7 @@ class MemoryLearner(LocallyWeightedLearner):
     name: ClassVar[str] = "memory"
     Config: ClassVar[type] = MemoryConfig
     diagnostic_keys: ClassVar[tuple[str, ...]] = (
-        LOCALITY_DIAGNOSTICS + WEIGHTING_DIAGNOSTICS + FIT_DIAGNOSTICS
+        LOCALITY_DIAGNOSTICS + WEIGHTING_DIAGNOSTICS + FIT_DIAGNOSTICS + ("generation_size",)
     )
     weighting_phase: ClassVar[str] = "t_weighting"
 
