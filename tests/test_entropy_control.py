@@ -33,7 +33,7 @@ def realised_drops(learner: str, **options: object) -> tuple[np.ndarray, np.ndar
 @pytest.mark.parametrize("learner", ["memory", "hybrid"])
 def test_realised_entropy_drop_follows_gamma(learner: str) -> None:
     gamma = GAMMA_PER_DIM * 10
-    drops, lam = realised_drops(learner)
+    drops, lam = realised_drops(learner, entropy_reference="previous", entropy_target="entropy")
     binding = lam < 0.99
     assert binding.sum() >= 8, lam
     assert abs(drops[binding].mean() / gamma - 1.0) < 0.25, drops
@@ -98,5 +98,5 @@ def test_shrink_only_cecer_never_grows_a_direction() -> None:
 
 
 def test_uniform_share_keeps_the_total_drop() -> None:
-    drops, lam = realised_drops("memory", entropy_uniform_share=0.5)
+    drops, lam = realised_drops("memory", entropy_uniform_share=0.5, entropy_reference="previous")
     assert abs(drops[lam < 0.99].mean() / (GAMMA_PER_DIM * 10) - 1.0) < 0.1, drops
