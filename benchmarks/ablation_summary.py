@@ -73,8 +73,9 @@ def _entropy(trial: pd.DataFrame) -> tuple[float, float]:
 
 def _param_dim(folder: Path) -> int:
     """D of the run's task (built from its config)."""
-    from npss.runner import load_config
     from npss.tasks import make_task
+
+    from npss.runner import load_config
 
     config = load_config(folder)
     return int(make_task(config.task, **config.task_options).param_dim)
@@ -125,8 +126,8 @@ def main() -> None:
                           if (f / "iterations.csv").exists()], columns=list(COLUMNS))
     formats = {"collided": "{:.3f}", "return0": "{:.2f}", "return": "{:.2f}",
                "eval_dist": "{:.3f}", "eval_succ": "{:.2f}", "eval_coll": "{:.2f}",
-               "gamma": "{:.2f}", "drop": "{:.3f}", "aimed": "{:.3f}", "ratio": "{:.2f}", "t_med": "{:.2f}",
-               "t_mean": "{:.2f}"}
+               "gamma": "{:.2f}", "drop": "{:.3f}", "aimed": "{:.3f}", "ratio": "{:.2f}",
+               "t_med": "{:.2f}", "t_mean": "{:.2f}"}
     for key, fmt in formats.items():
         table[key] = table[key].map(lambda v, f=fmt: "-" if pd.isna(v) else f.format(v))
     if args.markdown:

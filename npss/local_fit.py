@@ -86,15 +86,20 @@ class LocalFitConfig:
     the locality weights q, renormalised): "previous", the newest generation of the memory (the
     samples drawn by the previous policy), or "memory", every stored sample (the reconstruction
     of the local CECER papers, 5 generations at keep / per_iteration = 5). Default (not from the
-    paper), measured on the hole task (docs/ablations.md): with "memory" the bound lags the
-    policy, because a q-average over 5 generations (and log det of an average exceeds the
-    average log det) sits ~2 generations back, so the proposals' entropy fell only ~0.12 nats
-    per iteration at a bound of 0.6; with "previous" the realised drop follows the bound."""
+    paper), measured (docs/ablations.md): with "memory" the bound lags the policy, because a
+    q-average over 5 generations (and log det of an average exceeds the average log det) sits
+    ~2 generations back: the proposals' entropy fell 0.110 nats per iteration at a bound of 0.6
+    on the hole task (0.16 of 0.5 on the quadratic task); with "previous" 0.202 (covariance
+    target) and 0.366 (entropy target, 0.500 of 0.5 on the quadratic task)."""
     entropy_target: str = "entropy"
     """The target entropy of CECER: "covariance", H(Sigma_old(c*)) - gamma, or "entropy",
     (the q-weighted mean of the reference samples' own entropies) - gamma, which removes the
     Jensen gap of averaging covariances of neighbouring contexts (the interpolation reference
-    stays Sigma_old(c*)). Default (not from the paper), see docs/ablations.md."""
+    stays Sigma_old(c*); the gap is logged as ``entropy_gap_mean``, 0.4-2 nats on the hole
+    task). Default (not from the paper), measured (docs/ablations.md): with "covariance" the
+    realised drop was a third of gamma (0.202 of 0.6); with "entropy" it is gamma for every
+    query where CECER binds (the mean over all queries is lower where the sample covariance
+    already loses less than gamma: 0.366 of 0.6 on the hole task)."""
     entropy_rule: str = "bound"
     """"bound": CECER as published, the entropy falls by at most gamma (lambda = 1 when the
     sample covariance S already loses less); "schedule": in addition, a Sigma* whose entropy
