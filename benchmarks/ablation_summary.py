@@ -76,6 +76,7 @@ def _param_dim(folder: Path) -> int:
     from npss.experiment.runner import load_config
     from npss.tasks import make_task
 
+
     config = load_config(folder)
     return int(make_task(config.task, **config.task_options).param_dim)
 
