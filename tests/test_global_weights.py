@@ -92,6 +92,39 @@ def test_cross_validation_subsample_is_the_strided_subset(rng):
     assert sub.select(contexts, standard) != full.select(contexts, standard)
 
 
+EXHAUSTIVE = dict(cv_gtol=1e-6, cv_maxiter=200, cv_race_margin=0.0, cv_nystrom_size=500)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_fast_selection_picks_the_pair_of_the_exhaustive_one(seed):
+    """The held-out selection with the loose selection tolerance, fewer landmarks and racing
+    chooses the (l_V, lambda_V) of the exhaustive selection (tight duals, all landmarks, every
+    pair on every fold), and its winning score is within 1e-2 of the exhaustive one."""
+    contexts, returns = memory(np.random.default_rng(seed), n=1000)
+    standard = standardise_returns(returns)[0]
+    fast = GlobalWeighting(GlobalWeightingConfig(), LOW, HIGH).select(contexts, standard)
+    full = GlobalWeighting(GlobalWeightingConfig(**EXHAUSTIVE), LOW, HIGH).select(
+        contexts, standard)
+    assert fast[:2] == full[:2]
+    assert fast[2] == pytest.approx(full[2], abs=1e-2)
+
+
+def test_racing_drops_clearly_worse_pairs_only(rng):
+    """A pair dropped by racing scores inf; with racing off every pair is scored."""
+    contexts, returns = memory(rng, n=400)
+    standard = standardise_returns(returns)[0]
+    grids = dict(v_lengthscale_grid=(0.05, 1.0), v_penalty_grid=(1e-2,), cv_folds=3)
+    weighting = GlobalWeighting(GlobalWeightingConfig(cv_race_folds=1, **grids), LOW, HIGH)
+    calls = []
+    solve = weighting.solve
+    weighting.solve = lambda *a, **k: calls.append(a[1].shape[1]) or solve(*a, **k)
+    ell, _, score = weighting.select(contexts, standard)
+    assert ell == 1.0 and np.isfinite(score)
+    off = GlobalWeighting(GlobalWeightingConfig(cv_race_margin=0.0, **grids), LOW, HIGH)
+    assert off.select(contexts, standard)[0] == 1.0
+    assert len(calls) < 2 * 3  # the short lengthscale was dropped after its first fold
+
+
 def test_state_dict_resumes_bit_identically(rng):
     contexts, returns = memory(rng, n=150)
     config = GlobalWeightingConfig(cv_every=3, v_lengthscale_grid=(0.5, 2.0),

@@ -83,6 +83,28 @@ class GlobalWeightingConfig:
     all); default 1000. At n = 3000 the full selection (3 lengthscales x 5 folds x 3 penalties =
     45 duals) took 4-5 s, a third of a 500-iteration hole trial; the subset keeps every
     iteration of the FIFO memory and cuts it about 3x. The final dual always uses all rows."""
+    cv_nystrom_size: int = 200
+    """Nystrom landmarks of the held-out selection's feature maps, min(rows, cv_nystrom_size);
+    default 200 (the final dual keeps ``nystrom_size``). The cost of a selection dual is
+    proportional to the feature rank (500 at l_V <= 1 with 500 landmarks), and fewer features
+    also condition the duals better (docs/algorithms.md#sec-5.5)."""
+    cv_gtol: float = 1e-4
+    """L-BFGS-B projected-gradient tolerance of the held-out selection's duals; default 1e-4. A
+    held-out score only has to rank the grid, not match features to 1e-6: on a hole-task memory
+    (n = 3000) the scores of the pairs that can win moved by < 2e-4 (the selected pair was
+    unchanged) while the selection took half the time (docs/algorithms.md#sec-5.5)."""
+    cv_maxiter: int = 50
+    """L-BFGS-B iteration cap of the held-out selection's duals; default 50. The duals that hit
+    it are the weakly penalised short-lengthscale ones, whose held-out scores are 2-3x worse
+    than the best pair's and are never selected (docs/algorithms.md#sec-5.5)."""
+    cv_race_margin: float = 0.05
+    """Racing: after ``cv_race_folds`` folds, a pair whose running mean held-out dual exceeds the
+    best running mean by more than this (in units of the standardised returns) is not scored on
+    the remaining folds; 0 switches racing off. Default 0.05: the pairs within reach of the best
+    differed by < 0.01 on hole-task memories, the discarded ones by 0.1-1.4
+    (docs/algorithms.md#sec-5.5)."""
+    cv_race_folds: int = 2
+    """Folds every pair is scored on before racing may discard it; default 2."""
     feature_penalty: float = 0.0
     """lambda ||v||^2 / 2 for the linear / quadratic features; default 0 (plain C-REPS dual)."""
     eta_start: float = 1.0
@@ -118,14 +140,16 @@ class GlobalWeightingConfig:
 
         if self.features not in FEATURES:
             raise bad("features", f"one of {FEATURES}")
-        for key in ("epsilon", "v_lengthscale", "eta_start", "dual_gtol", "kl_tolerance"):
+        for key in ("epsilon", "v_lengthscale", "eta_start", "dual_gtol", "cv_gtol",
+                    "kl_tolerance"):
             if not float(getattr(self, key)) > 0:
                 raise bad(key, "> 0")
-        for key in ("v_penalty", "feature_penalty", "nystrom_jitter", "nystrom_eigen_cut",
-                    "dual_ftol", "ess_factor"):
+        for key in ("v_penalty", "feature_penalty", "cv_race_margin", "nystrom_jitter",
+                    "nystrom_eigen_cut", "dual_ftol", "ess_factor"):
             if not float(getattr(self, key)) >= 0:
                 raise bad(key, ">= 0")
         for key, low in (("nystrom_size", 1), ("cv_every", 0), ("cv_folds", 2), ("cv_subsample", 0),
+                         ("cv_maxiter", 1), ("cv_nystrom_size", 1), ("cv_race_folds", 1),
                          ("dual_maxiter", 1), ("dual_threads", 1)):
             value = getattr(self, key)
             if not (isinstance(value, int | np.integer) and value >= low):
@@ -180,12 +204,16 @@ class GlobalWeighting:
         self.iteration = 0
 
     # -- features -------------------------------------------------------------------------------
-    def features(self, contexts: Array, lengthscale: float | None = None) -> Array:
-        """phi(c) (n, k) of the configured kind; Nystrom at ``lengthscale`` (default: selected)."""
+    def features(
+        self, contexts: Array, lengthscale: float | None = None, landmarks: int | None = None
+    ) -> Array:
+        """phi(c) (n, k) of the configured kind; Nystrom at ``lengthscale`` (default: selected)
+        with ``landmarks`` strided landmarks (default: ``nystrom_size``)."""
         cfg = self.config
         if cfg.features == "nystrom":
             standard, _, _ = standardise_contexts(contexts)
-            landmarks = standard[strided_landmarks(standard.shape[0], cfg.nystrom_size)]
+            size = cfg.nystrom_size if landmarks is None else int(landmarks)
+            landmarks = standard[strided_landmarks(standard.shape[0], size)]
             ell = self.v_lengthscale if lengthscale is None else lengthscale
             nmap = nystrom(landmarks, ell, 1.0, cfg.nystrom_jitter, cfg.nystrom_eigen_cut)
             return nmap.features(standard)
@@ -197,9 +225,10 @@ class GlobalWeighting:
     # -- the dual -------------------------------------------------------------------------------
     def solve(
         self, returns: Array, features: Array, penalty: float, eta0: float,
-        v0: Array | None = None,
+        v0: Array | None = None, gtol: float | None = None, maxiter: int | None = None,
     ) -> DualSolution:
-        """The preconditioned global dual; the solution's v is in the units of ``features``."""
+        """The preconditioned global dual; the solution's v is in the units of ``features``.
+        ``gtol`` and ``maxiter`` default to ``dual_gtol`` and ``dual_maxiter``."""
         cfg = self.config
         scale = np.sqrt(features.var(axis=0) / eta0 + penalty)
         scale = np.where(scale > 0, scale, 1.0)
@@ -207,7 +236,8 @@ class GlobalWeighting:
             sol = solve_dual(
                 returns, features / scale, cfg.epsilon, penalty=penalty / scale**2, eta0=eta0,
                 v0=None if v0 is None else v0 * scale, eta_bounds=tuple(cfg.eta_bounds),
-                maxiter=cfg.dual_maxiter, gtol=cfg.dual_gtol, ftol=cfg.dual_ftol,
+                maxiter=cfg.dual_maxiter if maxiter is None else int(maxiter),
+                gtol=cfg.dual_gtol if gtol is None else float(gtol), ftol=cfg.dual_ftol,
                 kl_tolerance=cfg.kl_tolerance,
             )
         return replace(sol, v=sol.v / scale)
@@ -215,7 +245,12 @@ class GlobalWeighting:
     def select(self, contexts: Array, returns: Array) -> tuple[float, float, float]:
         """Held-out choice of (l_V, lambda_V) minimising the mean held-out dual
         (docs/algorithms.md#sec-5.5);
-        returns (l_V, lambda_V, score), the fallback values and inf if no pair scored."""
+        returns (l_V, lambda_V, score), the fallback values and inf if no pair scored.
+
+        Per lengthscale and fold the penalties are a warm-started path from strong to weak. The
+        duals are solved to ``cv_gtol`` / ``cv_maxiter``, and after ``cv_race_folds`` folds the
+        pairs whose running mean is worse than the best running mean by more than
+        ``cv_race_margin`` are dropped (racing); a dropped pair scores inf."""
         cfg = self.config
         n = returns.shape[0]
         if 0 < cfg.cv_subsample < n:
@@ -223,22 +258,33 @@ class GlobalWeighting:
             contexts, returns = contexts[rows], returns[rows]
         folds = np.arange(returns.shape[0]) % cfg.cv_folds
         penalties = sorted((float(x) for x in cfg.v_penalty_grid), reverse=True)
-        best = (float(cfg.v_lengthscale), float(cfg.v_penalty), np.inf)
-        for ell in (float(x) for x in cfg.v_lengthscale_grid):
-            phi = self.features(contexts, ell)
-            scores = np.zeros(len(penalties))
-            for fold in range(cfg.cv_folds):
-                train, held = folds != fold, folds == fold
+        lengthscales = [float(x) for x in cfg.v_lengthscale_grid]
+        maps = [self.features(contexts, ell, cfg.cv_nystrom_size) for ell in lengthscales]
+        scores = np.zeros((len(lengthscales), len(penalties)))
+        alive = np.ones(scores.shape, dtype=bool)
+        starts: dict[tuple[int, int], tuple[float, Array]] = {}
+        for fold in range(cfg.cv_folds):
+            train, held = folds != fold, folds == fold
+            for i, phi in enumerate(maps):
                 eta, v = self.eta, None
                 for j, penalty in enumerate(penalties):  # a warm-started path, strong to weak
-                    sol = self.solve(returns[train], phi[train], penalty, eta, v)
+                    if not alive[i, j:].any():
+                        break
+                    eta, v = starts.get((i, j), (eta, v))
+                    sol = self.solve(returns[train], phi[train], penalty, eta, v,
+                                     gtol=cfg.cv_gtol, maxiter=cfg.cv_maxiter)
                     eta, v = sol.eta, sol.v
-                    scores[j] += heldout_dual(sol, returns[held], phi[held], cfg.epsilon)
-            scores /= cfg.cv_folds
-            j = int(np.argmin(np.where(np.isfinite(scores), scores, np.inf)))
-            if scores[j] < best[2]:
-                best = (ell, penalties[j], float(scores[j]))
-        return best
+                    starts[i, j] = (eta, v)
+                    scores[i, j] += heldout_dual(sol, returns[held], phi[held], cfg.epsilon)
+            scores[~np.isfinite(scores)] = np.inf
+            if cfg.cv_race_margin > 0 and fold + 1 >= cfg.cv_race_folds:
+                mean = scores / (fold + 1)
+                alive &= mean <= np.min(np.where(alive, mean, np.inf)) + cfg.cv_race_margin
+        final = np.where(alive, scores / cfg.cv_folds, np.inf)
+        if not np.isfinite(final).any():
+            return float(cfg.v_lengthscale), float(cfg.v_penalty), np.inf
+        i, j = np.unravel_index(int(np.argmin(final)), final.shape)
+        return lengthscales[i], penalties[j], float(final[i, j])
 
     # -- the weighting step ---------------------------------------------------------------------
     def __call__(self, contexts: Array, returns: Array) -> tuple[Array, dict[str, float]]:
