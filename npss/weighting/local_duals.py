@@ -205,8 +205,12 @@ class _Iterates:
     kl: Array
 
     def accept(self, rows: np.ndarray, trial: Array, evaluation: tuple, ok: np.ndarray) -> None:
-        keep = slice(None) if ok.all() else ok  # avoid copying (m, n) arrays twice
         names = ("x", "value", "grad", "hess", "weights", "totals", "kl")
+        if ok.all() and rows.size == self.x.shape[0]:  # every row moved: take the new arrays
+            for name, new in zip(names, (trial, *evaluation), strict=True):
+                setattr(self, name, new)
+            return
+        keep = slice(None) if ok.all() else ok  # avoid copying (m, n) arrays twice
         for name, new in zip(names, (trial, *evaluation), strict=True):
             getattr(self, name)[rows[keep]] = new[keep]
 
@@ -223,7 +227,9 @@ def _armijo(
     for _ in range(int(config.max_backtracks)):
         r = rows[pending]
         trial = it.x[r] + alpha[pending, None] * step[pending]
-        evaluation = _evaluate(trial, log_q[r], problem, phi_hat[r], epsilon[r])
+        # all rows pending (the first trial of the first steps): no (m, n) gather of log q
+        rows_log_q = log_q if r.size == log_q.shape[0] else log_q[r]
+        evaluation = _evaluate(trial, rows_log_q, problem, phi_hat[r], epsilon[r])
         decrease = it.value[r] + config.armijo * alpha[pending] * slope[pending]
         ok = np.isfinite(evaluation[0]) & (evaluation[0] <= decrease)
         it.accept(r, trial, evaluation, ok)
