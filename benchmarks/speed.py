@@ -1,0 +1,202 @@
+"""Speed of every learner against an arithmetic floor, on memories of the real hole task
+(docs/algorithms.md#sec-8.4).
+
+1. The machine's rates, timed here: a square float64 matrix product on one BLAS thread (the
+   learners' setting) in FLOP/s and np.exp over a large float64 array in exp/s.
+2. At n = 3000, Q = 600, D = 30, d_c = 3 (a memory made by running the memory learner on the hole
+   task for a few iterations): ``tell`` + ``ask`` per learner (medians of repeats, selection-free
+   iterations), the held-out selection separately (``GlobalWeighting.select``, amortised over
+   ``cv_every`` iterations), and the floor estimate from the FLOP and exp counts of
+   docs/algorithms.md#sec-8.1 at the measured rates.
+3. The dense-vs-truncated locality: the fraction of (query, sample) entries a truncation of the
+   locality (or of the memory learner's fit weights) at T nats below the row maximum would keep,
+   the mass it would drop, and the speed-up bound 1 / kept fraction of a truncated layout.
+4. ``tell`` + ``ask`` at n = 3000, 10000, 30000 (initial hole memories, Q = 600) and the fitted
+   exponent of t ~ n^a.
+
+    nice -n 5 python benchmarks/speed.py            # everything (~5 min on 2 busy cores)
+    nice -n 5 python benchmarks/speed.py --quick    # n = 3000 only, fewer repeats
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+import npss
+from npss.experiment.config import RunConfig, Schedule
+from npss.experiment.trial import run_trial
+from npss.fitting.local_fit import prepare_memory
+from npss.preprocessing import box_normalise, standardise_returns
+from npss.samples import Samples
+from npss.weighting.locality import adaptive_locality
+
+LEARNER_NAMES = ("memory", "hybrid", "creps", "eager")
+Q, N_SCALING = 600, (3000, 10000, 30000)
+
+
+def rates(repeats: int = 5) -> tuple[float, float]:
+    """(FLOP/s of a 1500^3 float64 GEMM on one thread, exp/s of np.exp on 4e6 doubles),
+    medians of ``repeats``."""
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(1500, 1500)), rng.normal(size=(1500, 1500))
+    x = rng.normal(size=4_000_000)
+    gemm, exps = [], []
+    with threadpool_limits(1, user_api="blas"):
+        for _ in range(repeats):
+            t = time.perf_counter()
+            a @ b
+            gemm.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            np.exp(x)
+            exps.append(time.perf_counter() - t)
+    return 2 * 1500**3 / float(np.median(gemm)), x.size / float(np.median(exps))
+
+
+def hole_memory(n: int, iterations: int) -> Samples:
+    """The memory after ``iterations`` memory-learner iterations of the hole task with n kept
+    samples (iteration 0 draws n from the initial distribution)."""
+    schedule = Schedule(initial=n, per_iteration=Q, keep=n, iterations=iterations,
+                        eval_contexts=0, eval_every=1)
+    config = RunConfig(task="hole", learner="memory", trials=1, schedule=schedule,
+                       log_episodes=False, progress=False)
+    for step in run_trial(config, 0):
+        state = step.state["memory"]
+    return Samples(**state)
+
+
+def time_learner(name: str, task, memory: Samples, repeats: int) -> dict[str, float]:
+    """Median tell, ask and tell + ask of ``repeats`` selection-free iterations (one untimed
+    warm-up tell runs the hybrid's and eager's first held-out selection), and per-query
+    diagnostics of the last ask."""
+    learner = npss.make_learner(name, task)
+    contexts = task.sample_contexts(Q, np.random.default_rng(1))
+    learner.tell(memory)
+    tells, asks = [], []
+    for k in range(repeats):
+        if hasattr(learner, "weighting"):  # keep the timed tells selection-free
+            learner.weighting.iteration = 1
+        t = time.perf_counter()
+        learner.tell(memory)
+        middle = time.perf_counter()
+        proposals = learner.ask(contexts, np.random.default_rng(k))
+        tells.append(middle - t)
+        asks.append(time.perf_counter() - middle)
+    tell, ask = float(np.median(tells)), float(np.median(asks))
+    return {"tell": tell, "ask": ask, "total": tell + ask, **proposals.diagnostics}
+
+
+def time_selection(name: str, task, memory: Samples, repeats: int) -> float:
+    """Median seconds of one held-out selection of the learner's global weighting."""
+    learner = npss.make_learner(name, task)
+    standard, _ = standardise_returns(memory.returns)
+    times = []
+    with threadpool_limits(learner.config.dual_threads, user_api="blas"):
+        for _ in range(repeats):
+            t = time.perf_counter()
+            learner.weighting.select(memory.contexts, standard)
+            times.append(time.perf_counter() - t)
+    return float(np.median(times))
+
+
+def floor(name: str, n: int, dim: int, diagnostics: dict[str, float], flops: float,
+          exps: float) -> tuple[float, str]:
+    """Seconds of the FLOP and exp counts of one tell + ask (docs/algorithms.md#sec-8.1) at the
+    measured rates, and the counts as text."""
+    k, packed, width = 4, dim * (dim + 1) // 2, dim + 1
+    fit = 2 * Q * n * (k * k + k * width + width * (width + 1) // 2 + packed)  # steps 3-5
+    fit += Q * (2 * dim**3 + 50 * 2 * dim)  # step 6: whitening, eigvalsh, bisection (~)
+    locality = Q * n  # one exp per (query, sample)
+    if name == "memory":
+        evals = 1.0 + 1.5 * diagnostics.get("dual_iters_mean", 5.0)  # Armijo ~1.5 per step
+        count_exp = locality + evals * Q * n
+        count_flop = fit + evals * 2 * Q * n * (k + k + k * (k + 1) // 2)
+    elif name == "hybrid":
+        count_exp, count_flop = 2 * locality, fit
+    elif name == "creps":
+        count_exp, count_flop = 10 * n, 2 * n * 10 * 10 * 10 + 2 * Q * dim * dim
+    else:  # eager: GP Cholesky and solve, Nystrom dual, prediction with bounded variance
+        count_exp = n * n + Q * n
+        count_flop = n**3 / 3 + 2 * n * n * (dim + 1) + 2 * Q * n * 300
+    return count_flop / flops + count_exp / exps, f"{count_flop:.2g} FLOP + {count_exp:.2g} exp"
+
+
+def truncation_table(task, memory: Samples, truncations=(10.0, 20.0, 30.0)) -> list[str]:
+    """Kept fraction and dropped relative mass of q and of the memory learner's weights p when
+    entries below max - T (log domain, per query) are dropped."""
+    learner = npss.make_learner("memory", task)
+    arrays = prepare_memory(memory, task.context_low, task.context_high)
+    queries = box_normalise(task.sample_contexts(Q, np.random.default_rng(2)), task.context_low,
+                            task.context_high)
+    from npss.learners.memory import local_weights
+
+    locality = adaptive_locality(queries, arrays.contexts,
+                                 learner.config, learner.config.min_ess_q_per_dim * task.param_dim)
+    p = local_weights(arrays, locality, learner.config).weights
+    lines = []
+    for name, weights in (("q", locality.q), ("p", p)):
+        logs = np.log(np.maximum(weights, 1e-320))
+        for t in truncations:
+            keep = logs >= logs.max(axis=1, keepdims=True) - t
+            dropped = (weights * ~keep).sum(axis=1) / (weights * keep).sum(axis=1)
+            lines.append(f"  {name} T = {t:4.0f} nats: kept {keep.mean():6.1%} (max row "
+                         f"{keep.mean(axis=1).max():6.1%}), dropped mass <= {dropped.max():.1e}, "
+                         f"speed-up bound {1 / keep.mean():4.2f}x")
+    return lines
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="n = 3000 only, fewer repeats")
+    parser.add_argument("--memory-iterations", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+    repeats = 3 if args.quick else args.repeats
+    task = npss.make_task("hole")
+    flops, exps = rates()
+    print(f"machine: {flops / 1e9:.1f} GFLOP/s (1-thread GEMM), {exps / 1e9:.2f} Gexp/s")
+    memory = hole_memory(3000, args.memory_iterations)
+    print(f"hole memory: n = {len(memory)} after {args.memory_iterations} memory-learner "
+          f"iterations; Q = {Q}, D = {task.param_dim}, d_c = {memory.contexts.shape[1]}")
+    print(f"{'learner':8s} {'tell':>7s} {'ask':>7s} {'select':>7s} {'sel/it':>7s} "
+          f"{'iter':>7s} {'floor':>7s} {'x floor':>7s}  counts")
+    for name in LEARNER_NAMES:
+        result = time_learner(name, task, memory, repeats)
+        selection = per_iteration = 0.0
+        if name in ("hybrid", "eager"):
+            learner = npss.make_learner(name, task)
+            selection = time_selection(name, task, memory, max(1, repeats // 2))
+            per_iteration = selection / max(learner.config.cv_every, 1)
+        total = result["total"] + per_iteration
+        seconds, counts = floor(name, len(memory), task.param_dim, result, flops, exps)
+        print(f"{name:8s} {result['tell']:7.3f} {result['ask']:7.3f} {selection:7.3f} "
+              f"{per_iteration:7.3f} {total:7.3f} {seconds:7.3f} {total / seconds:7.1f}  {counts}"
+              + (f"  (selection {per_iteration / total:.0%} of the iteration)"
+                 if selection else ""))
+    print("truncated locality (dense layout kept; what a truncated one could gain):")
+    for line in truncation_table(task, memory):
+        print(line)
+    if args.quick:
+        return
+    print(f"scaling: tell + ask, Q = {Q}, initial hole memories")
+    for name in LEARNER_NAMES:
+        sizes, times = [], []
+        for n in N_SCALING:
+            if name == "eager" and n > 3000:
+                print(f"  {name:8s} n = {n:6d}: skipped (exact GP: O(n^3) Cholesky per ML-II "
+                      f"step and an n x n kernel, {8 * n * n / 1e9:.1f} GB)")
+                continue
+            result = time_learner(name, task, hole_memory(n, 0), max(2, repeats // 2))
+            sizes.append(n)
+            times.append(result["total"])
+            print(f"  {name:8s} n = {n:6d}: {result['total']:.3f} s", flush=True)
+        if len(sizes) > 1:
+            slope = np.polyfit(np.log(sizes), np.log(times), 1)[0]
+            print(f"  {name:8s} fitted exponent t ~ n^{slope:.2f}")
+
+
+if __name__ == "__main__":
+    main()
