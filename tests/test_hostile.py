@@ -7,6 +7,7 @@ a correct result; never an unhandled exception, a wrong state, or code run from 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import shutil
 from pathlib import Path
@@ -120,6 +121,7 @@ extreme = st.one_of(
                      -1.0]),
     st.floats(allow_nan=True, allow_infinity=True, width=64))
 SMOKE = Schedule(initial=12, per_iteration=6, keep=12, iterations=1, eval_contexts=2)
+RUN_NUMBERS = itertools.count()
 LEARNER_KEYS = {"hybrid": float_fields(learner_class("hybrid").Config),
                 "creps": float_fields(learner_class("creps").Config)}
 
@@ -132,7 +134,7 @@ def test_drawn_config_values_are_refused_up_front_or_run(tmp_path: Path, data: s
     learner = data.draw(st.sampled_from(sorted(LEARNER_KEYS)))
     key = data.draw(st.sampled_from(LEARNER_KEYS[learner]))
     value = data.draw(extreme)
-    out = tmp_path / f"run-{data.draw(st.integers(0, 10**9))}"
+    out = tmp_path / f"run-{next(RUN_NUMBERS)}"  # tmp_path is shared by the examples
     try:
         config = RunConfig(task="quadratic", learner=learner, learner_options={key: value},
                            schedule=SMOKE, trials=1, progress=False, on_bad_return="drop")
