@@ -175,26 +175,13 @@ class Trajectories:
     distance: Array
 
 
-class HoleReaching(Task):
-    """Contextual 5-link hole reaching, HR-F (module docstring)."""
+class JointDMPReaching:
+    """The search space shared by both hole-reaching variants (a mixin placed before ``Task``):
+    the context box of the config and the initial search distribution over the joint-major
+    theta = [w_1,1..N, g_1, ..., w_J,1..N, g_J], weights 0 +- ``init_weight_std`` and goals
+    ``init_goals`` +- ``init_goal_std`` (docs/tasks.md#sec-2.8)."""
 
-    name: ClassVar[str] = "hole"
-    Config: ClassVar[type] = HoleReachingConfig
-    detail_names: ClassVar[tuple[str, ...]] = (
-        "steps", "collided", "final_x", "final_y", "distance", "success"
-    )
-
-    def __init__(self, config: HoleReachingConfig | None = None) -> None:
-        super().__init__(config)
-        cfg = self.config
-        times = cfg.dt * np.arange(cfg.steps)
-        centres = basis_centres(cfg.num_basis, cfg.alpha_phase)
-        widths = basis_widths(centres, cfg.bandwidth_factor)
-        features = forcing_features(phases(times, cfg.tau, cfg.alpha_phase), centres, widths)
-        #: z_1..z_T = [W, g] @ response.T + start_response; (T, N+1) and (J, T).
-        self.response, start_map = response_matrices(features, cfg.alpha_z, cfg.dt / cfg.tau)
-        start_q = np.asarray(cfg.start_q, dtype=np.float64)
-        self.start_response = np.stack([start_q, np.zeros_like(start_q)], axis=1) @ start_map.T
+    config: Any
 
     @property
     def context_low(self) -> Array:
@@ -217,6 +204,28 @@ class HoleReaching(Task):
         std = np.full((len(cfg.link_lengths), cfg.num_basis + 1), float(cfg.init_weight_std))
         std[:, -1] = cfg.init_goal_std
         return std.ravel()
+
+
+class HoleReaching(JointDMPReaching, Task):
+    """Contextual 5-link hole reaching, HR-F (module docstring)."""
+
+    name: ClassVar[str] = "hole"
+    Config: ClassVar[type] = HoleReachingConfig
+    detail_names: ClassVar[tuple[str, ...]] = (
+        "steps", "collided", "final_x", "final_y", "distance", "success"
+    )
+
+    def __init__(self, config: HoleReachingConfig | None = None) -> None:
+        super().__init__(config)
+        cfg = self.config
+        times = cfg.dt * np.arange(cfg.steps)
+        centres = basis_centres(cfg.num_basis, cfg.alpha_phase)
+        widths = basis_widths(centres, cfg.bandwidth_factor)
+        features = forcing_features(phases(times, cfg.tau, cfg.alpha_phase), centres, widths)
+        #: z_1..z_T = [W, g] @ response.T + start_response; (T, N+1) and (J, T).
+        self.response, start_map = response_matrices(features, cfg.alpha_z, cfg.dt / cfg.tau)
+        start_q = np.asarray(cfg.start_q, dtype=np.float64)
+        self.start_response = np.stack([start_q, np.zeros_like(start_q)], axis=1) @ start_map.T
 
     def joint_velocities(self, thetas: Array) -> Array:
         """Executed joint velocities u (J, n, T): DMP velocities clipped to +-max_vel

@@ -95,7 +95,7 @@ from numpy.typing import NDArray
 from npss.tasks.base import Array, Episodes, Task
 from npss.tasks.dmp import basis_widths, forcing_features, phases, response_matrices
 from npss.tasks.hole_collision import forward_kinematics
-from npss.tasks.hole_reaching import _number, _vector
+from npss.tasks.hole_reaching import JointDMPReaching, _number, _vector
 
 ACTION_CLIPS = ("both", "dynamics", "none")
 REWARD_STATES = ("current", "next")
@@ -391,7 +391,7 @@ class ToolboxTrajectories:
         return -(self.collision_cost + self.distance_cost + self.action_cost)
 
 
-class HoleReachingToolbox(Task):
+class HoleReachingToolbox(JointDMPReaching, Task):
     """Contextual 5-link hole reaching, HR-T (module docstring)."""
 
     name: ClassVar[str] = "hole_toolbox"
@@ -404,28 +404,6 @@ class HoleReachingToolbox(Task):
         super().__init__(config)
         self.velocity_map, start_map = reference_maps(self.config)
         self.start_velocities = start_map[:, 0]  # the response to Y_1 = 1 at rest
-
-    @property
-    def context_low(self) -> Array:
-        return np.asarray(self.config.context_low, dtype=np.float64)
-
-    @property
-    def context_high(self) -> Array:
-        return np.asarray(self.config.context_high, dtype=np.float64)
-
-    @property
-    def init_mean(self) -> Array:
-        cfg = self.config
-        mean = np.zeros((len(cfg.link_lengths), cfg.num_basis + 1))
-        mean[:, -1] = cfg.init_goals
-        return mean.ravel()
-
-    @property
-    def init_std(self) -> Array:
-        cfg = self.config
-        std = np.full((len(cfg.link_lengths), cfg.num_basis + 1), float(cfg.init_weight_std))
-        std[:, -1] = cfg.init_goal_std
-        return std.ravel()
 
     def references(self, thetas: Array) -> tuple[Array, Array, Array]:
         """The DMP reference (Y, Yd, Ydd) of validated thetas (n, D), each (N, J, n), time first:
