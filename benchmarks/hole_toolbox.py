@@ -13,10 +13,10 @@ kinematics, collision test) for the same batch.
 from __future__ import annotations
 
 import argparse
-import time
 from collections.abc import Callable
 
 import numpy as np
+from timing import timed  # benchmarks/timing.py, beside this script
 
 from npss.tasks.hole_toolbox import (
     HoleReachingToolbox,
@@ -24,15 +24,6 @@ from npss.tasks.hole_toolbox import (
     toolbox_kinematics,
     track,
 )
-
-
-def timed(run: Callable[[], object], repeats: int) -> tuple[float, float]:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        run()
-        times.append(time.perf_counter() - start)
-    return float(np.median(times)), float(np.min(times))
 
 
 def main() -> None:

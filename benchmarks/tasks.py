@@ -16,10 +16,10 @@ episodes. Thetas are drawn from each task's initial distribution and contexts fr
 from __future__ import annotations
 
 import argparse
-import time
 from collections.abc import Callable
 
 import numpy as np
+from timing import timed  # benchmarks/timing.py, beside this script
 
 import npss
 
@@ -110,14 +110,6 @@ def batch(name: str, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray] | N
     thetas = task.init_mean + task.init_std * rng.standard_normal((n, task.param_dim))
     return thetas, task.sample_contexts(n, rng)
 
-
-def timed(run: Callable[[], object], repeats: int) -> tuple[float, float]:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        run()
-        times.append(time.perf_counter() - start)
-    return float(np.median(times)), float(np.min(times))
 
 
 def main() -> None:
