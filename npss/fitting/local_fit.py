@@ -325,9 +325,8 @@ def reference_weights(q: Array, newest: int, reference: str) -> tuple[slice, Arr
 def fit_local(
     memory: MemoryArrays, weights: Array, q: Array, queries: Array, config: LocalFitConfig
 ) -> LocalPolicies:
-    """Steps 3-6 of docs/algorithms.md#sec-6.3 for m queries: fit weights (m, n), locality q (m, n),
-    box-normalised
-    queries c^* (m, d_c) -> LocalPolicies."""
+    """Steps 3-6 of docs/algorithms.md#sec-6.3 for m queries: fit weights (m, n), locality q
+    (m, n), box-normalised queries c^* (m, d_c) -> LocalPolicies."""
     with threadpool_limits(int(config.fit_threads) or None, user_api="blas"):
         return _fit_local(memory, weights, q, queries, config)
 

@@ -183,8 +183,7 @@ def check_comparable(runs: Iterable[Run]) -> None:
 
     ``npss-run`` writes every option to config.yaml, :func:`npss.experiment.runner.run` only the
     overrides of a hand-made RunConfig; a key one run lacks is taken to be at its default, which
-    cannot be
-    checked without importing the task (the report reads the logs only)."""
+    cannot be checked without importing the task (the report reads the logs only)."""
     known: dict[tuple[str, str, str], tuple[str, Path]] = {}
     for run in runs:
         task = run.config["task"]

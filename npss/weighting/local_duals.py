@@ -41,8 +41,8 @@ class LocalDualConfig:
     eta0: float = 1.0
     """Start value of eta for every query, every iteration. Default (not from the paper): eta is
     O(1) on standardised returns (docs/algorithms.md#sec-10). Warm-starting from the previous
-    iteration's
-    median eta was measured to need more Newton steps (4-9 instead of 3-6), so there is none."""
+    iteration's median eta was measured to need more Newton steps (4-9 instead of 3-6), so there
+    is none."""
     eta_min: float = 1e-6
     """Lower bound of eta. Default (not from the paper): reaching it signals collapse."""
     eta_max: float = 1e6
@@ -303,8 +303,8 @@ def reference_solution(
     q: Array, ess_q: Array, epsilon: Array, eta_max: float, context_dim: int
 ) -> LocalDualSolution:
     """p = q (Q, n) without solving, for degenerate (all-equal) returns (docs/algorithms.md#sec-9
-    item 13);
-    eta is reported as eta_max, the limit in which the dual's weights equal q, and nu = 0."""
+    item 13); eta is reported as eta_max, the limit in which the dual's weights equal q, and
+    nu = 0."""
     count = q.shape[0]
     zeros = np.zeros(count)
     return LocalDualSolution(
