@@ -81,6 +81,27 @@ def _number(key: str, value: Any, low: float, strict: bool) -> None:
                          f"got {value!r}")
 
 
+def validate_arm_and_context(config: Any) -> None:
+    """The checks both hole-reaching configs share: positive link lengths, start posture and
+    initial goals of one entry per link, and a context box [w, x_c, d] with width and depth > 0
+    (one ValueError naming the ``task.`` key)."""
+    try:
+        n = len(config.link_lengths)
+    except TypeError:
+        n = 0
+    if n < 1 or np.any(_vector("link_lengths", config.link_lengths, n) <= 0):
+        raise ValueError(f"task.link_lengths must be positive numbers, got {config.link_lengths}")
+    for key, size in (("context_low", 3), ("context_high", 3), ("start_q", n),
+                      ("init_goals", n)):
+        _vector(key, getattr(config, key), size)
+    low, high = np.asarray(config.context_low), np.asarray(config.context_high)
+    if not (np.all(low < high) and low[0] > 0 and low[2] > 0):
+        raise ValueError(
+            "task.context_low must be < task.context_high with width and depth > 0, "
+            f"got {config.context_low} .. {config.context_high}"
+        )
+
+
 @dataclass(frozen=True)
 class HoleReachingConfig:
     """HR-F constants (docs/tasks.md#sec-4); fancy-gym values unless marked as a default."""
@@ -133,21 +154,7 @@ class HoleReachingConfig:
     128 keeps each working array (~200 kB) in cache, 600 episodes take ~33 ms vs ~50 ms at 1024."""
 
     def __post_init__(self) -> None:
-        try:
-            n = len(self.link_lengths)
-        except TypeError:
-            n = 0
-        if n < 1 or np.any(_vector("link_lengths", self.link_lengths, n) <= 0):
-            raise ValueError(f"task.link_lengths must be positive numbers, got {self.link_lengths}")
-        for key, size in (("context_low", 3), ("context_high", 3), ("start_q", n),
-                          ("init_goals", n)):
-            _vector(key, getattr(self, key), size)
-        low, high = np.asarray(self.context_low), np.asarray(self.context_high)
-        if not (np.all(low < high) and low[0] > 0 and low[2] > 0):
-            raise ValueError(
-                "task.context_low must be < task.context_high with width and depth > 0, "
-                f"got {self.context_low} .. {self.context_high}"
-            )
+        validate_arm_and_context(self)
         for key in ("collision_penalty", "acc_cost"):
             _number(key, getattr(self, key), 0.0, strict=False)
         for key in ("weights_scale", "goal_scale"):

@@ -95,7 +95,11 @@ from numpy.typing import NDArray
 from npss.tasks.base import Array, Episodes, Task
 from npss.tasks.dmp import basis_widths, forcing_features, phases, response_matrices
 from npss.tasks.hole_collision import forward_kinematics
-from npss.tasks.hole_reaching import JointDMPReaching, _number, _vector
+from npss.tasks.hole_reaching import (
+    JointDMPReaching,
+    _number,
+    validate_arm_and_context,
+)
 
 ACTION_CLIPS = ("both", "dynamics", "none")
 REWARD_STATES = ("current", "next")
@@ -188,21 +192,7 @@ class HoleReachingToolboxConfig:
     ~25 ms in chunks of 128."""
 
     def __post_init__(self) -> None:
-        try:
-            n = len(self.link_lengths)
-        except TypeError:
-            n = 0
-        if n < 1 or np.any(_vector("link_lengths", self.link_lengths, n) <= 0):
-            raise ValueError(f"task.link_lengths must be positive numbers, got {self.link_lengths}")
-        for key, size in (("context_low", 3), ("context_high", 3), ("start_q", n),
-                          ("init_goals", n)):
-            _vector(key, getattr(self, key), size)
-        low, high = np.asarray(self.context_low), np.asarray(self.context_high)
-        if not (np.all(low < high) and low[0] > 0 and low[2] > 0):
-            raise ValueError(
-                "task.context_low must be < task.context_high with width and depth > 0, "
-                f"got {self.context_low} .. {self.context_high}"
-            )
+        validate_arm_and_context(self)
         _choice("hole_width", self.hole_width, HOLE_WIDTHS)
         _choice("action_clip", self.action_clip, ACTION_CLIPS)
         _choice("reward_state", self.reward_state, REWARD_STATES)
