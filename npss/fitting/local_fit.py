@@ -164,7 +164,7 @@ class MemoryArrays:
     returns (n,) and whether they were degenerate, the regression design on x = [1, c^ - c-bar],
     the stored covariances packed (n, D (D + 1) / 2), the size of the newest generation (the
     last ``newest`` rows), and the stored covariances' log determinants (n,) (None unless the
-    entropy target needs them)."""
+    entropy target needs them; NaN on rows the entropy reference does not read)."""
 
     contexts: Array
     centre: Array
@@ -197,18 +197,22 @@ class LocalPolicies:
 
 def prepare_memory(
     samples: Samples, low: Array, high: Array, newest: int | None = None,
-    log_dets: bool = False, return_transform: str = "none",
+    log_dets: str | None = None, return_transform: str = "none",
 ) -> MemoryArrays:
     """The query-independent precomputation over the memory (cheap, done once per ``tell``):
     ``newest`` rows form the newest generation (None: all), ``log_dets`` also computes log det
-    Sigma_i of every stored covariance, ``return_transform`` is applied to the returns before
-    they are standardised (``npss.preprocessing.transform_returns``)."""
+    Sigma_i of the stored covariances the entropy reference reads: "all" rows, or only the
+    "newest" generation (NaN elsewhere, rows the reference never reads); ``return_transform`` is
+    applied to the returns before they are standardised
+    (``npss.preprocessing.transform_returns``)."""
     n = len(samples)
     newest = n if newest is None else int(min(max(newest, 1), n))
     dets = None
     if log_dets:
-        sign, dets = np.linalg.slogdet(samples.covariances)
-        dets = np.where(sign > 0, dets, -np.inf)
+        rows = slice(n - newest, n) if log_dets == "newest" else slice(0, n)
+        dets = np.full(n, np.nan)
+        sign, values = np.linalg.slogdet(samples.covariances[rows])
+        dets[rows] = np.where(sign > 0, values, -np.inf)
     contexts = box_normalise(samples.contexts, low, high)
     features = linear_features(contexts)
     returns, degenerate = standardise_returns(samples.returns, return_transform)
@@ -437,7 +441,8 @@ def prepare_for_fit(
     stored log determinants if the entropy target needs them; and the tell diagnostic
     ``generation_size`` (rows in the newest generation)."""
     newest = tracker.update(samples)
+    reference_rows = "newest" if config.entropy_reference == "previous" else "all"
     memory = prepare_memory(samples, low, high, newest,
-                            log_dets=config.entropy_target == "entropy",
+                            log_dets=reference_rows if config.entropy_target == "entropy" else None,
                             return_transform=getattr(config, "return_transform", "none"))
     return memory, {"generation_size": float(memory.newest)}
