@@ -58,15 +58,13 @@ class LocalFitConfig:
     gamma_per_dim: float = 0.02
     """CECER entropy reduction per update, gamma = gamma_per_dim * D nats (0.6 for the 30-D hole
     task, 0.08 for the 4-D cart-pole policy). Default (not from the paper), measured
-    (docs/ablations.md): against the previous policy (``entropy_reference``, ``entropy_target``)
-    the realised drop follows gamma where CECER binds (the old reference over all 5 stored
-    generations realised ~0.11 nats per iteration of 0.6 on the hole task). 0.02 trades the two
-    tasks: on cart-pole (2 trials x 100 iterations) the final exploratory return was 496.7
-    (memory) and 499.6 (hybrid) at 0.02 but 488.2 and 489.4 at 0.01; on the hole task (2 trials
-    x 150 iterations) 0.01 ended with a better held-out distance (memory 0.141 m against 0.215 m)
-    at the same collision rate (0.25 against 0.28). For the hole task alone 0.01 (0.3 nats per
-    iteration, ~150 nats over 500 iterations, about what the goal angles need to fall from 0.2
-    rad to a few mrad) is the better choice."""
+    (docs/ablations.md): with the default whole-memory reference the realised drop is ~0.11
+    nats per iteration of 0.6 on the hole task; against the previous policy
+    (``entropy_reference`` = previous, ``entropy_target`` = entropy) it follows gamma where
+    CECER binds, and there 0.02 contracts too fast for the hole task's 500 iterations
+    (docs/ablations.md, section 9: 0.006 then tracks the default rule). On cart-pole (2 trials
+    x 100 iterations, previous-policy rule) the final exploratory return was 496.7 (memory) and
+    499.6 (hybrid) at 0.02 but 488.2 and 489.4 at 0.01."""
     ridge_scale: float = 1e-4
     """Slope ridge rho = ridge_scale * tr(G_slope) / d_c. Default (not from the paper): scale-aware,
     keeps the 1 + d_c normal equations regular for collinear neighbourhoods
@@ -84,25 +82,29 @@ class LocalFitConfig:
     cecer_bisection_steps: int = BISECTION_STEPS
     """Bisection steps for the CECER lambda on [0, 1 - 1e-12]. Default (not from the paper):
     50 halvings resolve lambda to ~1e-15 (docs/algorithms.md#sec-10)."""
-    entropy_reference: str = "previous"
+    entropy_reference: str = "memory"
     """Which stored covariances Sigma_old(c*), the reference of the entropy bound, averages (with
-    the locality weights q, renormalised): "previous", the newest generation of the memory (the
-    samples drawn by the previous policy), or "memory", every stored sample (the reconstruction
-    of the local CECER papers, 5 generations at keep / per_iteration = 5). Default (not from the
-    paper), measured (docs/ablations.md): with "memory" the bound lags the policy, because a
-    q-average over 5 generations (and log det of an average exceeds the average log det) sits
-    ~2 generations back: the proposals' entropy fell 0.110 nats per iteration at a bound of 0.6
-    on the hole task (0.16 of 0.5 on the quadratic task); with "previous" 0.202 (covariance
-    target) and 0.366 (entropy target, 0.500 of 0.5 on the quadratic task)."""
-    entropy_target: str = "entropy"
-    """The target entropy of CECER: "covariance", H(Sigma_old(c*)) - gamma, or "entropy",
-    (the q-weighted mean of the reference samples' own entropies) - gamma, which removes the
-    Jensen gap of averaging covariances of neighbouring contexts (the interpolation reference
-    stays Sigma_old(c*); the gap is logged as ``entropy_gap_mean``, 0.4-2 nats on the hole
-    task). Default (not from the paper), measured (docs/ablations.md): with "covariance" the
-    realised drop was a third of gamma (0.202 of 0.6); with "entropy" it is gamma for every
-    query where CECER binds (the mean over all queries is lower where the sample covariance
-    already loses less than gamma: 0.366 of 0.6 on the hole task)."""
+    the locality weights q, renormalised): "memory", every stored sample (the reconstruction of
+    the local CECER papers, 5 generations at keep / per_iteration = 5), or "previous", the newest
+    generation of the memory (the samples drawn by the previous policy). Default (not from the
+    paper), measured (docs/ablations.md, sections 1 and 9): with "memory" the bound lags the
+    policy (a q-average over 5 generations sits ~2 generations back, and log det of an average
+    exceeds the average log det), so the proposals' entropy falls 0.11 nats per iteration at a
+    bound of 0.6 on the hole task; with "previous" and the "entropy" target it falls 0.37, as the
+    bound says. But the slower contraction learns better over the paper's 500 iterations: held-out
+    distance 0.036 / 0.049 m (seeds 0 / 1, ``benchmarks/hole_probe.py`` loop) at iterations 500 /
+    300 against 0.088 / 0.128 m with "previous" and "entropy", which had matched it at iteration
+    150. The faster rule is one key away (with ``gamma_per_dim`` 0.006 it tracks this default)."""
+    entropy_target: str = "covariance"
+    """The target entropy of CECER: "covariance", H(Sigma_old(c*)) - gamma, as published, or
+    "entropy", (the q-weighted mean of the reference samples' own entropies) - gamma, which
+    removes the Jensen gap of averaging covariances of neighbouring contexts (the interpolation
+    reference stays Sigma_old(c*); the gap is logged as ``entropy_gap_mean``, 0.4-2 nats on the
+    hole task). Default (not from the paper): the published rule, which goes with the "memory"
+    reference (see ``entropy_reference``). Measured (docs/ablations.md): with "previous" and
+    "covariance" the realised drop was a third of gamma (0.202 of 0.6); with "previous" and
+    "entropy" it is gamma for every query where CECER binds (0.366 of 0.6 on average over all
+    queries of the hole task, 0.500 of 0.5 on the quadratic task)."""
     entropy_rule: str = "bound"
     """"bound": CECER as published, the entropy falls by at most gamma (lambda = 1 when the
     sample covariance S already loses less); "schedule": in addition, a Sigma* whose entropy

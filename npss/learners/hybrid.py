@@ -49,18 +49,6 @@ class HybridConfig(LocalityConfig, LocalFitConfig, GlobalWeightingConfig):
     """Hyperparameters of the hybrid learner: the locality kernel, the local fit and the global
     dual (every value is a default, not from the paper; docs/algorithms.md#sec-10)."""
 
-    entropy_reference: str = "memory"
-    """As ``LocalFitConfig.entropy_reference``, but the hybrid keeps the reference over the whole
-    memory by default. Measured (docs/ablations.md, hole task, 2 trials x 150 iterations): with
-    "previous" and the "entropy" target the realised drop rose from 0.095 to 0.218 nats per
-    iteration (of 0.6; the hybrid's less concentrated weights leave many queries with lambda = 1,
-    where CECER takes S unchanged), the collisions stayed (0.230 against 0.205), but the held-out
-    distance fell behind beyond the trial spread (0.399 m against 0.264 m); at gamma_per_dim
-    0.01 it was 0.300 m, but cart-pole's final exploratory return fell to 489.4."""
-    entropy_target: str = "covariance"
-    """As ``LocalFitConfig.entropy_target``; the published rule goes with the "memory" reference
-    (see ``entropy_reference``)."""
-
 
 def weighting_record(locality: Locality, kl: Array, ess: Array) -> dict[str, Array]:
     """The per-query quantities (arrays) behind the ask diagnostics of some queries."""

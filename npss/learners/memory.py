@@ -58,6 +58,13 @@ class MemoryConfig(LocalityConfig, LocalDualConfig, LocalFitConfig):
     """Hyperparameters of the memory-based learner: the locality kernel, the local dual and the
     local fit (every value is a default, not from the paper; docs/algorithms.md#sec-10)."""
 
+    gamma_per_dim: float = 0.04
+    """As ``LocalFitConfig.gamma_per_dim`` (0.02), doubled for the memory-based learner with the
+    published entropy rule. Measured (docs/ablations.md, section 9): on cart-pole (2 trials x 100
+    iterations) the final exploratory return was 477.4 / 488.7 at 0.02 and 489.3 / 499.8 at 0.04;
+    on the hole task (2 seeds x 500 iterations) the held-out distance was 0.036 / 0.042 m at 0.02
+    and 0.048 / 0.052 m at 0.04, against 0.088 / 0.134 m with the previous-policy rule at 0.02."""
+
 
 def local_weights(
     memory: MemoryArrays, locality: Locality, config: MemoryConfig
