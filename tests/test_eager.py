@@ -50,10 +50,14 @@ def test_tell_and_ask_contract(rng):
     assert np.all(off == 0)  # diag(s^2) sigma_*^2
 
 
-def test_policy_is_the_weighted_gp(rng):
-    """The mean and covariance of ask equal scikit-learn's GP with alpha = sigma_n^2 / (n p)."""
-    task, learner, samples = make(rng, gp_variance_landmarks=0, exploration_control="none",
-                                 gp_prior_mean="constant")
+@pytest.mark.parametrize("method", [{"gp_method": "exact", "gp_variance_landmarks": 0},
+                                    {"gp_method": "sparse", "gp_inducing_tolerance": 0.0}])
+def test_policy_is_the_weighted_gp(rng, method):
+    """The mean and covariance of ask equal scikit-learn's GP with alpha = sigma_n^2 / (n p):
+    exactly, and with the sparse GP when its greedy selection runs to the numerical rank of
+    K_f (m <= n = 120 inducing points, residual at rounding level)."""
+    task, learner, samples = make(rng, exploration_control="none", gp_prior_mean="constant",
+                                 **method)
     learner.tell(samples)
     p, _ = GlobalWeighting(learner.config, task.context_low, task.context_high)(
         samples.contexts, samples.returns)  # a fresh weighting repeats the learner's first call
@@ -75,6 +79,27 @@ def test_policy_is_the_weighted_gp(rng):
                                    scale[j] ** 2 * (ref_std**2 + s_n**2), rtol=1e-7)
 
 
+def test_sparse_policy_approximates_the_exact_one_and_repeats_itself(rng):
+    """Same memory, same ML-II: the sparse GP with m = 32 of n = 300 inducing contexts gives
+    nearly the exact learner's proposals, and two sparse learners give identical numbers."""
+    task, exact, samples = make(rng, n=300, gp_method="exact", gp_variance_landmarks=0)
+    options = {**SMALL, "gp_method": "sparse", "gp_inducing_points": 32,
+               "gp_inducing_tolerance": 0.0}
+    sparse = [npss.make_learner("eager", task, **options) for _ in range(2)]
+    told = [learner.tell(samples) for learner in (exact, *sparse)]
+    assert told[0]["gp_inducing_points"] == 0.0 and told[1]["gp_inducing_points"] == 32.0
+    assert 0 < told[1]["gp_inducing_residual"] < 1.0 and told[0]["gp_inducing_residual"] == 0.0
+    np.testing.assert_array_equal(exact.xi, sparse[0].xi)  # the same ML-II
+    contexts = task.sample_contexts(50, rng)
+    a, b, c = (learner.ask(contexts, np.random.default_rng(3)) for learner in (exact, *sparse))
+    scale = exact.policy.theta_scale
+    assert np.max(np.abs(b.means - a.means) / scale) < 1e-3  # m = 8: 0.03
+    np.testing.assert_allclose(b.covariances, a.covariances, rtol=1e-4, atol=1e-12)
+    assert b.diagnostics["gp_variance_exact"] == 0.0 and a.diagnostics["gp_variance_exact"] == 50
+    for x, y in ((b.thetas, c.thetas), (b.means, c.means), (b.covariances, c.covariances)):
+        np.testing.assert_array_equal(x, y)
+
+
 @pytest.mark.parametrize("case", ["equal", "duplicated", "scaled", "outlier"])
 def test_robust_to_degenerate_memories(rng, case):
     task, learner, samples = make(rng)
@@ -94,15 +119,16 @@ def test_robust_to_degenerate_memories(rng, case):
     assert told["gp_fallback"] == 0.0 and np.isfinite(told["gp_nlml"])
 
 
-def test_fallbacks_when_the_gp_cannot_be_factorised(rng, monkeypatch):
-    task, learner, samples = make(rng)
-    real = eager_module.fit_gp
-    monkeypatch.setattr(eager_module, "fit_gp", lambda *a, **k: None)
+@pytest.mark.parametrize(("method", "fit"), [("exact", "fit_gp"), ("sparse", "fit_sparse_gp")])
+def test_fallbacks_when_the_gp_cannot_be_factorised(rng, monkeypatch, method, fit):
+    task, learner, samples = make(rng, gp_method=method)
+    real = getattr(eager_module, fit)
+    monkeypatch.setattr(eager_module, fit, lambda *a, **k: None)
     told = learner.tell(samples)
     assert told["gp_fallback"] == 3.0 and learner.policy is None
     prior = learner.ask(task.sample_contexts(5, rng), rng)
     np.testing.assert_array_equal(prior.means, np.broadcast_to(task.init_mean, (5, 4)))
-    monkeypatch.setattr(eager_module, "fit_gp", real)
+    monkeypatch.setattr(eager_module, fit, real)
     learner.tell(samples)
     policy = learner.policy
     calls = []
@@ -111,10 +137,10 @@ def test_fallbacks_when_the_gp_cannot_be_factorised(rng, monkeypatch):
         calls.append(args[0])
         return None if len(calls) == 1 else real(*args, **kwargs)
 
-    monkeypatch.setattr(eager_module, "fit_gp", fail_first)
+    monkeypatch.setattr(eager_module, fit, fail_first)
     assert learner.tell(samples)["gp_fallback"] == 1.0
     np.testing.assert_array_equal(calls[1], policy.gp.xi)
-    monkeypatch.setattr(eager_module, "fit_gp", lambda *a, **k: None)
+    monkeypatch.setattr(eager_module, fit, lambda *a, **k: None)
     assert learner.tell(samples)["gp_fallback"] == 2.0 and learner.policy is not None
 
 

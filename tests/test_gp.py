@@ -1,6 +1,7 @@
 """npss.fitting.gp against scikit-learn's GaussianProcessRegressor (per-sample alpha = sigma_n^2 /
-d),
-finite differences, and the exact predictive variance."""
+d), finite differences, and the exact predictive variance; the sparse (DTC) GP against the exact
+one: equal with every context inducing, within its proven bound and a measured one for m < n
+(docs/algorithms.md#sec-5.13)."""
 
 from __future__ import annotations
 
@@ -12,15 +13,18 @@ from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel
 
 from npss.fitting.gp import (
+    INDUCING_FLOOR,
     cholesky_with_jitter,
     fit_gp,
     fit_hyperparameters,
+    fit_sparse_gp,
+    greedy_inducing,
     nlml,
     pack,
     subsample_indices,
     unpack,
 )
-from npss.kernels import rbf
+from npss.kernels import rbf, strided_landmarks
 
 JITTERS = (0.0, 1e-8, 1e-6, 1e-4)
 
@@ -143,3 +147,133 @@ def test_short_lengthscales_skip_the_nystrom_bound(rng):
     x, y, w = data(rng, n=200)
     assert fit_gp(pack(np.full(2, 0.05), 1.0, 0.3), x, y, w, JITTERS, 50).nystrom_map is None
     assert fit_gp(pack(np.full(2, 3.0), 1.0, 0.3), x, y, w, JITTERS, 50).nystrom_map is not None
+
+
+def smooth_data(rng, n, noise_std, d_out=5):
+    """Contexts of the hole task's scale (3-D, standardised: uniform on [-sqrt 3, sqrt 3]^3),
+    targets smooth at lengthscale 1 with unit noise, mean-1 exponential weights, and queries."""
+    x = rng.uniform(-np.sqrt(3), np.sqrt(3), size=(n, 3))
+    y = 0.7 * np.sin(x @ rng.normal(size=(3, d_out))) + rng.normal(size=(n, d_out))
+    w = rng.exponential(size=n)
+    queries = rng.uniform(-np.sqrt(3), np.sqrt(3), size=(300, 3))
+    return x, y, w / w.mean(), queries, pack(np.ones(3), 0.7, noise_std)
+
+
+def test_greedy_inducing_is_a_pivoted_cholesky_of_the_kernel(rng):
+    x = rng.uniform(-2, 2, size=(400, 2))
+    s2 = 0.8
+    pivots, rows, residual = greedy_inducing(x, s2, 100)
+    np.testing.assert_array_equal(pivots, greedy_inducing(x.copy(), s2, 100)[0])  # no rng
+    assert pivots.shape == (100,) and rows.shape == (100, 400)
+    assert len(np.unique(pivots)) == 100
+    k_mm, k_mn = rbf(x[pivots], x[pivots], 1.0, s2), rbf(x[pivots], x, 1.0, s2)
+    factor = rows[:, pivots].T
+    np.testing.assert_allclose(np.triu(factor, 1), 0.0, atol=1e-10)  # lower triangular
+    np.testing.assert_allclose(factor @ factor.T, k_mm, atol=1e-12)
+    q_nn = k_mn.T @ np.linalg.solve(k_mm, k_mn)
+    np.testing.assert_allclose(rows.T @ rows, q_nn, atol=1e-8)
+    np.testing.assert_allclose(residual, s2 - np.diag(q_nn), atol=1e-8)
+    assert np.all(residual >= 0) and np.all(residual[pivots] == 0)
+    # greedy: a far smaller worst residual than as many strided contexts
+    strided = strided_landmarks(400, 100)
+    k_sn = rbf(x[strided], x, 1.0, s2)
+    strided_residual = s2 - np.sum(k_sn * np.linalg.solve(
+        rbf(x[strided], x[strided], 1.0, s2) + 1e-10 * np.eye(100), k_sn), axis=0)
+    assert residual.max() < 0.05 * strided_residual.max()
+
+
+def test_greedy_inducing_stops_at_the_tolerance(rng):
+    x = rng.uniform(-2, 2, size=(400, 2))
+    precision = rng.exponential(size=400) / 0.3**2
+    for tolerance in (1e-2, 1e-4):
+        pivots, _, residual = greedy_inducing(x, 1.0, 400, precision, tolerance)
+        assert np.max(residual * precision) <= tolerance  # stopped by the tolerance ...
+        assert pivots.size < 400 and pivots.size % 32 == 0  # ... at a block boundary
+        shorter = greedy_inducing(x, 1.0, pivots.size - 32)[2]
+        assert np.max(shorter * precision) > tolerance  # and not a block earlier
+    pivots, _, residual = greedy_inducing(x, 1.0, 400)  # no tolerance: the numerical floor
+    assert residual.max() <= INDUCING_FLOOR and pivots.size < 400
+
+
+def test_sparse_gp_equals_the_exact_gp_when_every_context_is_inducing(rng):
+    x, y, w = data(rng)
+    xi = pack(np.array([0.9, 1.6]), 1.3, 0.4)
+    queries = rng.uniform(-2.5, 2.5, size=(25, 2))
+    ref_mean, ref_var, _ = fit_gp(xi, x, y, w, JITTERS).predict(queries)
+    sparse = fit_sparse_gp(xi, x, y, w, JITTERS, 40)
+    assert sparse.size == 40 and sparse.jitter == 0.0  # all 40 training contexts
+    np.testing.assert_array_equal(np.sort(np.round(sparse.inducing * [0.9, 1.6], 12), axis=0),
+                                  np.sort(np.round(x, 12), axis=0))
+    mean, variance, bound = sparse.predict(queries)
+    assert mean.shape == (25, 3) and variance.shape == bound.shape == (25,)
+    np.testing.assert_allclose(mean, ref_mean, atol=1e-8)
+    np.testing.assert_allclose(variance, ref_var, atol=1e-9)
+    assert np.all(bound >= 0) and np.all(sparse.predict(x[:5])[2] < 1e-9)  # 0 at inducing points
+
+
+def test_sparse_gp_is_within_its_proven_bound(rng):
+    """var_dtc - e_* <= var_exact <= var_dtc - e_* + delta and |mean_dtc - mean_exact|_j <=
+    sqrt(delta y_j^T K_y^-1 y_j), delta = E[(h_* - a^T h)^2] for the residual process h and the
+    DTC weights a = (Q + Lambda)^-1 q_* (docs/algorithms.md#sec-5.13), with m < n."""
+    x, y, w, queries, xi = smooth_data(rng, 600, 0.3)
+    ell, s_f, s_n = unpack(xi)
+    exact = fit_gp(xi, x, y, w, JITTERS)
+    ref_mean, ref_var, _ = exact.predict(queries)
+    for m in (40, 120):
+        sparse = fit_sparse_gp(xi, x, y, w, JITTERS, m)
+        mean, variance, e_star = sparse.predict(queries)
+        z, xs, qs = sparse.inducing, x / ell, queries / ell
+        k_mm = rbf(z, z, 1.0, s_f**2)
+        k_mn, k_mq = rbf(z, xs, 1.0, s_f**2), rbf(z, qs, 1.0, s_f**2)
+        residual = rbf(xs, xs, 1.0, s_f**2) - k_mn.T @ np.linalg.solve(k_mm, k_mn)  # E
+        cross = rbf(xs, qs, 1.0, s_f**2) - k_mn.T @ np.linalg.solve(k_mm, k_mq)  # e_*
+        q_nq = k_mn.T @ np.linalg.solve(k_mm, k_mq)
+        a = np.linalg.solve(k_mn.T @ np.linalg.solve(k_mm, k_mn) + np.diag(s_n**2 / w), q_nq)
+        delta = e_star - 2 * np.sum(a * cross, axis=0) + np.sum(a * (residual @ a), axis=0)
+        assert np.all(delta >= -1e-10) and np.all(e_star >= 0)
+        assert np.all(variance - e_star <= ref_var + 1e-9)
+        assert np.all(ref_var <= variance - e_star + delta + 1e-9)
+        energy = np.sum(y * exact.alpha, axis=0)  # y_j^T K_y^-1 y_j
+        assert np.all(np.abs(mean - ref_mean) <= np.sqrt(np.outer(delta, energy)) + 1e-9)
+        assert np.max(np.abs(mean - ref_mean)) > 1e-4  # m < n: a real approximation
+
+
+@pytest.mark.parametrize(("noise_std", "mean_error", "variance_error"),
+                         [(1.0, 2e-3, 1e-4), (0.3, 2e-2, 1e-3)])
+def test_sparse_gp_error_at_the_hole_scale(noise_std, mean_error, variance_error):
+    """The measured accuracy at m = 300 inducing points, lengthscale 1 (the ML-II lower bound)
+    in 3-D standardised contexts, n = 1500 (docs/algorithms.md#sec-5.13): the largest mean error
+    below ``mean_error`` (standardised theta units) and the largest relative variance error
+    below ``variance_error``, over three seeds; and m = 100 is clearly worse."""
+    for seed in range(3):
+        x, y, w, queries, xi = smooth_data(np.random.default_rng(seed), 1500, noise_std)
+        ref_mean, ref_var, _ = fit_gp(xi, x, y, w, JITTERS).predict(queries)
+        errors = []
+        for m in (100, 300):
+            mean, variance, _ = fit_sparse_gp(xi, x, y, w, JITTERS, m).predict(queries)
+            errors.append((np.max(np.abs(mean - ref_mean)),
+                           np.max(np.abs(variance - ref_var) / ref_var)))
+        assert errors[1][0] < mean_error and errors[1][1] < variance_error, errors
+        assert errors[0][0] > 10 * errors[1][0], errors
+
+
+def test_sparse_gp_is_deterministic_and_follows_the_jitter_policy(rng):
+    x, y, w, queries, xi = smooth_data(rng, 300, 0.5)
+    first = fit_sparse_gp(xi, x, y, w, JITTERS, 100, 1e-3)
+    second = fit_sparse_gp(xi, x.copy(), y.copy(), w.copy(), JITTERS, 100, 1e-3)
+    for a, b in zip(first.predict(queries), second.predict(queries), strict=True):
+        np.testing.assert_array_equal(a, b)
+    # weight on five points only, noise 1e-3: A = I + V Lambda^-1 V^T has entries ~1e16 and
+    # loses positive definiteness to rounding; the first jitter level restores it
+    concentrated = np.full(300, 1e-6)
+    concentrated[:5] = 1e10
+    tiny_noise = pack(np.ones(3), 1.0, 1e-3)
+    jittered = fit_sparse_gp(tiny_noise, x, y, concentrated, JITTERS, 100)
+    assert jittered.jitter == 1e-8
+    mean, variance, _ = jittered.predict(queries)
+    assert np.all(np.isfinite(mean)) and np.all(variance >= 1e-6)
+    assert fit_sparse_gp(tiny_noise, x, y, concentrated, (0.0,), 100) is None  # no jitter: fails
+    bad = w.copy()
+    bad[3] = np.nan
+    assert fit_sparse_gp(xi, x, y, bad, JITTERS, 100) is None
+    assert fit_sparse_gp(xi, x, y, np.full(300, 1e308), JITTERS, 100) is None  # overflow

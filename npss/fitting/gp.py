@@ -27,6 +27,17 @@ because K_y = Phi Phi^T + E_train + N >= E_train + N, and the last step is the n
 posterior variance of a GP with kernel E. So the estimate overstates the exact variance by at most
 E(c*, c*); queries whose bound exceeds ``variance_tolerance`` times their variance are recomputed
 exactly. The bound is returned per query.
+
+The sparse GP (``fit_sparse_gp``, docs/algorithms.md#sec-5.13) replaces K_f in K_y by the Nystrom
+approximation Q = K_nm K_mm^-1 K_mn on m inducing contexts chosen by a greedy pivoted Cholesky
+of K_f (``greedy_inducing``), keeping the noise Lambda = sigma_n^2 diag(1 / d) (DTC)::
+
+    V = L_m^-1 K_mn,   A = I + V Lambda^-1 V^T,   beta = A^-1 V Lambda^-1 Y,   v_* = L_m^-1 k_m*
+    mean(c*) = v_*^T beta,   var(c*) = s_f^2 + sigma_n^2 - ||v_*||^2 + ||L_A^-1 v_*||^2
+
+in O(n m^2) time and O(n m) memory; it is the exact GP when every training context is inducing.
+Its variance exceeds the exact one by at most e_* = s_f^2 - ||v_*||^2, which ``predict`` returns
+as the bound.
 """
 
 from __future__ import annotations
@@ -255,3 +266,148 @@ def fit_gp(
             m_matrix = 0.5 * (m_matrix + m_matrix.T)
     return WeightedGP(scaled, np.asarray(xi, dtype=np.float64).copy(), factor, alpha, jitter,
                       nmap, b_matrix, m_matrix, float(variance_tolerance))
+
+
+#: Inducing points chosen per block of the greedy selection, and the candidates per block (the
+#: largest residuals) among which the block's points are chosen exactly greedily.
+INDUCING_BLOCK = 32
+INDUCING_CANDIDATES = 4 * INDUCING_BLOCK
+#: Residual prior variance (relative to s_f^2) below which a context is never chosen: the pivots
+#: of L_m stay >= 1e-10 s_f^2, so L_m is well conditioned whatever the tolerance.
+INDUCING_FLOOR = 1e-10
+
+
+def greedy_inducing(
+    scaled: Array, signal_var: float, size: int, precision: Array | None = None,
+    tolerance: float = 0.0,
+) -> tuple[Array, Array, Array]:
+    """Inducing points for the sparse GP: a block-greedy pivoted Cholesky of K_f over the training
+    inputs (docs/algorithms.md#sec-5.13). Returns the pivots (m,) (indices into ``scaled``, in
+    selection order), the rows V (m, n) of the partial factor, V^T V = Q_nn = K_nm K_mm^-1 K_mn
+    and V[:, pivots] = L_m^T with L_m L_m^T = K_mm, and the residuals r = s_f^2 - diag(Q_nn) (n,).
+
+    Per block of INDUCING_BLOCK points: the INDUCING_CANDIDATES inputs with the largest residual
+    (ties by index) are candidates, their residual covariance is factorised by LAPACK's pivoted
+    Cholesky (dpstrf: exactly greedy among them) and its first pivots are taken; their rows of V
+    for all n inputs are one GEMM and one triangular solve. Selection stops at ``size`` points,
+    when no residual exceeds INDUCING_FLOOR s_f^2, or (checked before each block) when
+    max_i r_i precision_i <= ``tolerance``: every residual is below that fraction of its point's
+    noise variance. Deterministic: no rng.
+    """
+    n = scaled.shape[0]
+    size = min(int(size), n)
+    floor = INDUCING_FLOOR * signal_var
+    rows = np.empty((size, n))
+    residual = np.full(n, float(signal_var))
+    pivots = np.empty(size, dtype=np.int64)
+    done = 0
+    while done < size:
+        if precision is not None and np.max(residual * precision) <= tolerance:
+            break
+        candidates = np.argsort(-residual, kind="stable")[:min(n, INDUCING_CANDIDATES)]
+        candidates = candidates[residual[candidates] > floor]  # chosen points have residual 0
+        if candidates.size == 0:
+            break
+        cross = rbf(scaled[candidates], scaled[candidates], 1.0, signal_var)
+        if done:
+            old = rows[:done, candidates]
+            cross -= old.T @ old
+        factor, order, rank, info = lapack.dpstrf(cross, tol=floor, lower=1)
+        take = min(INDUCING_BLOCK, size - done, int(rank)) if info >= 0 else 0
+        if take == 0:
+            break
+        chosen = candidates[order[:take] - 1]
+        new = rbf(scaled[chosen], scaled, 1.0, signal_var)
+        if done:
+            new -= rows[:done, chosen].T @ rows[:done]
+        new = solve_triangular(np.tril(factor[:take, :take]), new, lower=True,
+                               check_finite=False)
+        rows[done:done + take] = new
+        pivots[done:done + take] = chosen
+        residual -= np.einsum("ij,ij->j", new, new)
+        np.maximum(residual, 0.0, out=residual)
+        residual[chosen] = 0.0
+        done += take
+    return pivots[:done], rows[:done], residual
+
+
+@dataclass(frozen=True)
+class SparseGP:
+    """A fitted sparse (DTC) weighted GP: ``predict(queries) -> (mean (Q, D), variance (Q,),
+    bound (Q,))``; docs/algorithms.md#sec-5.13."""
+
+    inducing: Array
+    """(m, d_c) inducing inputs divided by the lengthscales."""
+    xi: Array
+    factor: Array
+    """(m, m) lower Cholesky factor L_m of K_mm (inducing points in selection order)."""
+    a_factor: Array
+    """(m, m) lower Cholesky factor of A = I + V diag(d / sigma_n^2) V^T (+ jitter)."""
+    beta: Array
+    """(m, D) = A^-1 V diag(d / sigma_n^2) Y, so that mean(c*) = v_*^T beta, v_* = L_m^-1 k_m*."""
+    jitter: float
+    """Relative jitter (times tr(A) / m) that made A factorise (0 if none was needed)."""
+    residual_max: float
+    """max_i (s_f^2 - q_ii) d_i / sigma_n^2: the largest training residual of the inducing
+    approximation relative to that point's noise variance."""
+
+    @property
+    def size(self) -> int:
+        """m, the number of inducing points."""
+        return int(self.inducing.shape[0])
+
+    def predict(self, queries: Array) -> tuple[Array, Array, Array]:
+        """DTC posterior mean (Q, D) of Y, predictive variance (Q,) s_f^2 + sigma_n^2 - ||v_*||^2
+        + ||L_A^-1 v_*||^2 (floored at sigma_n^2), and e_* = s_f^2 - ||v_*||^2 (Q,), the proven
+        bound by which the variance can exceed the exact GP's."""
+        ell, s_f, s_n = unpack(self.xi)
+        scaled = np.asarray(queries, dtype=np.float64) / ell
+        v = solve_triangular(self.factor, rbf(self.inducing, scaled, 1.0, s_f**2), lower=True,
+                             check_finite=False)
+        w = solve_triangular(self.a_factor, v, lower=True, check_finite=False)
+        explained = np.einsum("ij,ij->j", v, v)
+        residual = np.maximum(s_f**2 - explained, 0.0)
+        variance = residual + s_n**2 + np.einsum("ij,ij->j", w, w)
+        return v.T @ self.beta, np.maximum(variance, s_n**2), residual
+
+
+def fit_sparse_gp(
+    xi: Array,
+    inputs: Array,
+    targets: Array,
+    weights: Array,
+    jitter_levels: tuple[float, ...],
+    inducing_points: int,
+    inducing_tolerance: float = 0.0,
+) -> SparseGP | None:
+    """The sparse weighted GP at xi (docs/algorithms.md#sec-5.13): at most ``inducing_points``
+    greedy inducing points (fewer once every residual is below ``inducing_tolerance`` times its
+    point's noise variance sigma_n^2 / d_i), then A = I + V Lambda^-1 V^T (Lambda = sigma_n^2
+    diag(1 / d)) factorised with the jitter policy (:func:`npss.numerics.jittered_cholesky`,
+    relative to tr(A) / m); None if A is not finite or does not factorise at any jitter level.
+    Cost O(n m^2); no n x n matrix is formed."""
+    ell, s_f, s_n = unpack(xi)
+    scaled = np.asarray(inputs, dtype=np.float64) / ell
+    with np.errstate(over="ignore", invalid="ignore"):
+        precision = np.asarray(weights, dtype=np.float64) / s_n**2  # Lambda^-1 = d / sigma_n^2
+    if not np.all(np.isfinite(precision)):
+        return None
+    pivots, rows, residual = greedy_inducing(scaled, s_f**2, inducing_points, precision,
+                                             inducing_tolerance)
+    if pivots.size == 0:
+        return None
+    with np.errstate(over="ignore", invalid="ignore"):
+        scaled_rows = rows * np.sqrt(precision)
+        a_matrix = scaled_rows @ scaled_rows.T
+    if not np.all(np.isfinite(a_matrix)):
+        return None
+    a_matrix[np.diag_indices_from(a_matrix)] += 1.0
+    levels = tuple(float(j) for j in jitter_levels if float(j) > 0)
+    chol = jittered_cholesky(a_matrix[None], levels)
+    if chol.failed[0]:
+        return None
+    a_factor = chol.factors[0]
+    beta = cho_solve_lower(a_factor, rows @ (precision[:, None] * targets))
+    return SparseGP(scaled[pivots], np.asarray(xi, dtype=np.float64).copy(),
+                    np.tril(rows[:, pivots].T), a_factor, beta, float(chol.levels[0]),
+                    float(np.max(residual * precision)))

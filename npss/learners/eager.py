@@ -8,11 +8,13 @@ docs/algorithms.md#sec-5.10. ``tell`` runs the weighting step
 (``npss.weighting.global_weighting``, NP-REPS with whitened Nystrom features) and the fitting step:
 mean-1 weights d = n p, the weighted mean and std of theta per dimension, Y = (Theta - theta_p) / s,
 ML-II of the GP hyperparameters on a deterministic weight-stratified subsample (warm-started,
-capped), then one full-n factorisation with the Cholesky jitter policy (docs/algorithms.md#sec-5.8):
-jitter levels, then the previous hyperparameters, then the previous policy (before any policy
-exists: the task's initial distribution). ``ask`` evaluates the GP at all Q contexts at once
-(docs/algorithms.md#sec-8.3) and returns the search distribution N(theta_p + s * mu(c*), kappa
-diag(s^2) sigma_*^2(c*)); the base class samples it.
+capped), then the policy GP on all kept points: with ``gp_method`` = "sparse" the DTC GP on at
+most ``gp_inducing_points`` greedily chosen inducing contexts, O(n m^2)
+(docs/algorithms.md#sec-5.13), with "exact" one full-n factorisation; either with the jitter
+policy (docs/algorithms.md#sec-5.8): jitter levels, then the previous hyperparameters, then the
+previous policy (before any policy exists: the task's initial distribution). ``ask`` evaluates
+the GP at all Q contexts at once (docs/algorithms.md#sec-8.3) and returns the search distribution
+N(theta_p + s * mu(c*), kappa diag(s^2) sigma_*^2(c*)); the base class samples it.
 
 Exploration control (``exploration_control``, default "entropy"): the scalar kappa is set in
 every ``tell`` so that the mean entropy of the new search distribution at the contexts of the newest
@@ -42,9 +44,11 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from npss.fitting.gp import (
+    SparseGP,
     WeightedGP,
     fit_gp,
     fit_hyperparameters,
+    fit_sparse_gp,
     pack,
     subsample_indices,
     unpack,
@@ -99,6 +103,22 @@ class EagerConfig(GlobalWeightingConfig):
     gp_min_weight: float = 1e-12
     """Points with d = n p below this are left out (noise >= 1e12 sigma_n^2: no influence, and
     sigma_n^2 / d stays finite); docs/algorithms.md#sec-5.6 offers 1e-6 as an option."""
+    gp_method: str = "exact"
+    """The policy GP fitted at the ML-II hyperparameters on all n points: "sparse", the
+    inducing-point (DTC) GP on at most ``gp_inducing_points`` greedily chosen training contexts,
+    O(n m^2) (docs/algorithms.md#sec-5.13); "exact", one n x n Cholesky, O(n^3) (the form of
+    docs/algorithms.md#sec-5.6)."""
+    gp_inducing_points: int = 500
+    """The most inducing points m of the sparse GP (docs/algorithms.md#sec-5.13); it costs O(n m^2)
+    per tell. Default (not from the paper): the cap that ``gp_inducing_tolerance`` reaches only
+    when the noise is small (measured on a hole memory: m = 256 at sigma_n = 1, 320 at 0.3, 480
+    at 0.1)."""
+    gp_inducing_tolerance: float = 1e-3
+    """The greedy selection stops (before m reaches ``gp_inducing_points``) once every training
+    context's residual prior variance s_f^2 - q_ii is at most this fraction of its noise
+    variance sigma_n^2 / d_i (docs/algorithms.md#sec-5.13). Default (not from the paper),
+    measured: the largest error of the sparse mean was 2-5 times this value (standardised theta
+    units), that of the variance < 2e-4 relative, on hole memories."""
     gp_variance_landmarks: int = 300
     """Nystrom landmarks for the bounded predictive variance (0: exact, one triangular solve);
     300 passed the bound for >95 % of queries in measurements at n = 3000."""
@@ -130,14 +150,16 @@ class EagerConfig(GlobalWeightingConfig):
     task, 0.080 of 0.08 on cart-pole, where the final exploratory return rose from 413.6 to
     500.0)."""
     gp_threads: int = 1
-    """BLAS threads for ML-II on the subsample; default 1: on the 2-core machine one NLML
-    evaluation (n = 1000) took 0.06 s with 1 thread and 0.25 s with 2 (other work running)."""
+    """BLAS threads for ML-II on the subsample and for the sparse GP's fit and predictions;
+    default 1: on the 2-core machine one NLML evaluation (n = 1000) took 0.06 s with 1 thread and
+    0.25 s with 2 (other work running), the greedy inducing-point selection 0.026 s and 0.38 s."""
     gp_solve_threads: int = 2
-    """BLAS threads for the full-n factorisation and the prediction in ``ask`` (large BLAS-3
-    calls; n = 3000 Cholesky: 0.26 s on 1 thread, 0.18 s on 2; 600 predictions: 0.042 s on 1,
-    0.022 s on 2). Default 2 = this machine's cores. Every BLAS call of the learner runs with a
-    fixed thread count, because the floating-point results depend on it: a run gives the same
-    numbers whatever the launcher or ``jobs`` (which limit the threads of worker processes)."""
+    """BLAS threads for the exact GP's full-n factorisation and its prediction in ``ask`` (large
+    BLAS-3 calls; n = 3000 Cholesky: 0.26 s on 1 thread, 0.18 s on 2; 600 predictions: 0.042 s
+    on 1, 0.022 s on 2). Default 2 = this machine's cores. Every BLAS call of the learner runs
+    with a fixed thread count, because the floating-point results depend on it: a run gives the
+    same numbers whatever the launcher or ``jobs`` (which limit the threads of worker
+    processes)."""
 
     def __post_init__(self) -> None:
         self._validate_global_weighting()
@@ -153,19 +175,23 @@ class EagerConfig(GlobalWeightingConfig):
                 raise ValueError(f"learner.{key} must lie in {tuple(bounds)}, "
                                  f"got {getattr(self, key)!r}")
         for key, low in (("gp_maxiter", 1), ("gp_subsample", 10), ("gp_variance_landmarks", 0),
-                         ("gp_threads", 1), ("gp_solve_threads", 1)):
+                         ("gp_inducing_points", 1), ("gp_threads", 1), ("gp_solve_threads", 1)):
             value = getattr(self, key)
             if not (isinstance(value, int | np.integer) and value >= low):
                 raise ValueError(f"learner.{key} must be an integer >= {low}, got {value!r}")
         if not all(float(x) > 0 for x in self.gp_jitter_levels):
             raise ValueError(f"learner.gp_jitter_levels must be > 0, got {self.gp_jitter_levels}")
+        if self.gp_method not in ("sparse", "exact"):
+            raise ValueError("learner.gp_method must be 'sparse' or 'exact', got "
+                             f"{self.gp_method!r}")
         if self.gp_prior_mean not in ("constant", "linear"):
             raise ValueError("learner.gp_prior_mean must be 'constant' or 'linear', got "
                              f"{self.gp_prior_mean!r}")
         if self.exploration_control not in ("entropy", "none"):
             raise ValueError("learner.exploration_control must be 'entropy' or 'none', got "
                              f"{self.exploration_control!r}")
-        for key in ("gp_ftol", "gp_variance_tolerance", "gp_min_weight", "gamma_per_dim"):
+        for key in ("gp_ftol", "gp_variance_tolerance", "gp_min_weight", "gamma_per_dim",
+                    "gp_inducing_tolerance"):
             if not float(getattr(self, key)) >= 0:
                 raise ValueError(f"learner.{key} must be >= 0, got {getattr(self, key)!r}")
 
@@ -174,7 +200,7 @@ class EagerConfig(GlobalWeightingConfig):
 class EagerPolicy:
     """The fitted policy: the GP on standardised contexts and the theta standardisation."""
 
-    gp: WeightedGP
+    gp: WeightedGP | SparseGP
     context_mean: Array
     context_std: Array
     theta_mean: Array
@@ -222,8 +248,10 @@ class EagerLearner(Learner):
     (gp_lengthscale_<i>, gp_signal_std, gp_noise_std), gp_nlml (NLML of the ML-II subsample),
     gp_iters / gp_evals / gp_converged (ML-II), gp_jitter (relative jitter of the policy in use),
     gp_fallback (index into FALLBACKS), gp_points (points with d above gp_min_weight),
-    gp_scale_floored (theta dimensions with a floored weighted std); from ``ask``: the range of
-    the predictive variances, the largest proven error bound and how many were computed exactly.
+    gp_scale_floored (theta dimensions with a floored weighted std), gp_inducing_points and
+    gp_inducing_residual (the sparse GP's m and its largest relative training residual); from
+    ``ask``: the range of the predictive variances, the largest proven bound and how many were
+    computed exactly.
     """
 
     name: ClassVar[str] = "eager"
@@ -231,7 +259,8 @@ class EagerLearner(Learner):
     diagnostic_keys: ClassVar[tuple[str, ...]] = (
         GlobalWeighting.diagnostic_keys
         + ("gp_signal_std", "gp_noise_std", "gp_nlml", "gp_iters", "gp_evals", "gp_converged",
-           "gp_jitter", "gp_fallback", "gp_points", "gp_scale_floored")
+           "gp_jitter", "gp_fallback", "gp_points", "gp_scale_floored", "gp_inducing_points",
+           "gp_inducing_residual")
         + ("gp_variance_min", "gp_variance_max", "gp_variance_bound_max", "gp_variance_exact")
         + ("exploration_scale", "entropy_raw_mean", "entropy_previous_mean", "generation_size")
         + ("entropy_mean", "entropy_drop_mean")
@@ -259,10 +288,27 @@ class EagerLearner(Learner):
     def _tell(self, samples: Samples, timer: Timer) -> dict[str, float]:
         with timer("t_weighting"):
             p, diagnostics = self.weighting(samples.contexts, samples.returns)
-        with timer("t_fitting"), threadpool_limits(self.config.gp_solve_threads,
-                                                     user_api="blas"):
+        with timer("t_fitting"), threadpool_limits(self._solve_threads, user_api="blas"):
             diagnostics.update(self._fit(samples, p))
         return diagnostics
+
+    @property
+    def _solve_threads(self) -> int:
+        """BLAS threads of the policy GP's fit and prediction (``gp_threads`` for the sparse GP,
+        ``gp_solve_threads`` for the exact one)."""
+        cfg = self.config
+        return cfg.gp_threads if cfg.gp_method == "sparse" else cfg.gp_solve_threads
+
+    def _fit_gp(self, xi: Array, inputs: Array, targets: Array, weights: Array,
+                jitters: tuple[float, ...]) -> WeightedGP | SparseGP | None:
+        """The policy GP of ``gp_method`` at xi on all kept points; None if it cannot be
+        factorised at any jitter level."""
+        cfg = self.config
+        if cfg.gp_method == "sparse":
+            return fit_sparse_gp(xi, inputs, targets, weights, jitters, cfg.gp_inducing_points,
+                                 cfg.gp_inducing_tolerance)
+        return fit_gp(xi, inputs, targets, weights, jitters, cfg.gp_variance_landmarks,
+                      cfg.gp_variance_tolerance)
 
     def _fit(self, samples: Samples, p: Array) -> dict[str, float]:
         """The policy-fitting step (docs/algorithms.md#sec-5.6 to 5.8); returns the GP
@@ -289,12 +335,10 @@ class EagerLearner(Learner):
             result = fit_hyperparameters(self.xi, inputs[sub], targets[sub], w[sub],
                                          self.bounds, cfg.gp_maxiter, jitters, cfg.gp_ftol)
         fallback, xi = 0, result.xi
-        gp = fit_gp(xi, inputs, targets, w, jitters, cfg.gp_variance_landmarks,
-                    cfg.gp_variance_tolerance)
+        gp = self._fit_gp(xi, inputs, targets, w, jitters)
         if gp is None:
             fallback, xi = 1, self.xi
-            gp = fit_gp(xi, inputs, targets, w, jitters, cfg.gp_variance_landmarks,
-                        cfg.gp_variance_tolerance)
+            gp = self._fit_gp(xi, inputs, targets, w, jitters)
         if gp is None:
             fallback = 2 if self.policy is not None else 3
         else:
@@ -303,6 +347,8 @@ class EagerLearner(Learner):
                                       slopes=slopes)
         control = self._control(samples, newest, theta_scale) if gp is not None else {}
         in_use = self.policy.gp.jitter if self.policy is not None else 0.0
+        sparse = self.policy.gp if self.policy is not None and isinstance(
+            self.policy.gp, SparseGP) else None
         ell, s_f, s_n = unpack(self.xi)
         return {
             "gp_signal_std": s_f, "gp_noise_std": s_n, "gp_nlml": result.value,
@@ -311,6 +357,8 @@ class EagerLearner(Learner):
             "gp_jitter": in_use,
             "gp_fallback": float(fallback), "gp_points": float(keep.sum()),
             "gp_scale_floored": floored,
+            "gp_inducing_points": float(sparse.size) if sparse is not None else 0.0,
+            "gp_inducing_residual": sparse.residual_max if sparse is not None else 0.0,
             **{f"gp_lengthscale_{i}": float(v) for i, v in enumerate(ell)},
             **control,
         }
@@ -347,7 +395,7 @@ class EagerLearner(Learner):
                 ("gp_variance_min", "gp_variance_max", "gp_variance_bound_max",
                  "gp_variance_exact", "entropy_mean"), 0.0)
         queries = (contexts - policy.context_mean) / policy.context_std
-        with threadpool_limits(self.config.gp_solve_threads, user_api="blas"):
+        with threadpool_limits(self._solve_threads, user_api="blas"):
             mean_y, variance, bound = policy.gp.predict(queries)
         means = policy.prior_mean(queries) + policy.theta_scale * mean_y
         q, d = means.shape
@@ -360,7 +408,8 @@ class EagerLearner(Learner):
             "entropy_mean": float(entropy.mean()),
             "gp_variance_min": float(variance.min()), "gp_variance_max": float(variance.max()),
             "gp_variance_bound_max": float(bound.max()),
-            "gp_variance_exact": float(np.sum(bound == 0)),
+            "gp_variance_exact": 0.0 if isinstance(policy.gp, SparseGP) else float(
+                np.sum(bound == 0)),
         }
 
     def state_dict(self) -> dict[str, Any]:
