@@ -12,10 +12,13 @@
    locality (or of the memory learner's fit weights) at T nats below the row maximum would keep,
    the mass it would drop, and the speed-up bound 1 / kept fraction of a truncated layout.
 4. ``tell`` + ``ask`` at n = 3000, 10000, 30000 (initial hole memories, Q = 600) and the fitted
-   exponent of t ~ n^a.
+   exponent of t ~ n^a; the eager learner with its default GP at every n (the sparse GP,
+   docs/algorithms.md#sec-5.13, scales; ``eager-m300`` keeps m = 300 inducing points at every n;
+   the exact GP, ``eager-exact``, is skipped above n = 3000).
 
     nice -n 5 python benchmarks/speed.py            # everything (~5 min on 2 busy cores)
     nice -n 5 python benchmarks/speed.py --quick    # n = 3000 only, fewer repeats
+    nice -n 5 python benchmarks/speed.py --scaling-only --learners eager   # part 4, eager only
 """
 
 from __future__ import annotations
@@ -34,8 +37,21 @@ from npss.preprocessing import box_normalise, standardise_returns
 from npss.samples import Samples
 from npss.weighting.locality import adaptive_locality
 
-LEARNER_NAMES = ("memory", "hybrid", "creps", "eager")
+LEARNER_NAMES = ("memory", "hybrid", "creps", "eager", "eager-m300", "eager-exact")
+#: Benchmark names that are a learner with config overrides: the eager learner with m = 300
+#: inducing points whatever the residuals (its cost at fixed m), and with the exact GP.
+VARIANTS = {"eager-m300": ("eager", {"gp_method": "sparse", "gp_inducing_points": 300,
+                                     "gp_inducing_tolerance": 0.0}),
+            "eager-exact": ("eager", {"gp_method": "exact"})}
 Q, N_SCALING = 600, (3000, 10000, 30000)
+#: Reference contexts at which the eager learner's exploration control predicts in every tell.
+EAGER_REFERENCE = 500
+
+
+def make(name: str, task):
+    """The learner of a benchmark name (a registered learner or a VARIANTS entry)."""
+    learner, overrides = VARIANTS.get(name, (name, {}))
+    return npss.make_learner(learner, task, **overrides)
 
 
 def rates(repeats: int = 5) -> tuple[float, float]:
@@ -72,7 +88,7 @@ def time_learner(name: str, task, memory: Samples, repeats: int) -> dict[str, fl
     """Median tell, ask and tell + ask of ``repeats`` selection-free iterations (one untimed
     warm-up tell runs the hybrid's and eager's first held-out selection), and per-query
     diagnostics of the last ask."""
-    learner = npss.make_learner(name, task)
+    learner = make(name, task)
     contexts = task.sample_contexts(Q, np.random.default_rng(1))
     learner.tell(memory)
     tells, asks = [], []
@@ -80,18 +96,18 @@ def time_learner(name: str, task, memory: Samples, repeats: int) -> dict[str, fl
         if hasattr(learner, "weighting"):  # keep the timed tells selection-free
             learner.weighting.iteration = 1
         t = time.perf_counter()
-        learner.tell(memory)
+        told = learner.tell(memory)
         middle = time.perf_counter()
         proposals = learner.ask(contexts, np.random.default_rng(k))
         tells.append(middle - t)
         asks.append(time.perf_counter() - middle)
     tell, ask = float(np.median(tells)), float(np.median(asks))
-    return {"tell": tell, "ask": ask, "total": tell + ask, **proposals.diagnostics}
+    return {"tell": tell, "ask": ask, "total": tell + ask, **told, **proposals.diagnostics}
 
 
 def time_selection(name: str, task, memory: Samples, repeats: int) -> float:
     """Median seconds of one held-out selection of the learner's global weighting."""
-    learner = npss.make_learner(name, task)
+    learner = make(name, task)
     standard, _ = standardise_returns(memory.returns)
     times = []
     with threadpool_limits(learner.config.dual_threads, user_api="blas"):
@@ -118,7 +134,12 @@ def floor(name: str, n: int, dim: int, diagnostics: dict[str, float], flops: flo
         count_exp, count_flop = 2 * locality, fit
     elif name == "creps":
         count_exp, count_flop = 10 * n, 2 * n * 10 * 10 * 10 + 2 * Q * dim * dim
-    else:  # eager: GP Cholesky and solve, Nystrom dual, prediction with bounded variance
+    elif diagnostics.get("gp_inducing_points", 0.0) > 0:  # eager, sparse GP: greedy rows and
+        m = diagnostics["gp_inducing_points"]  # A (n m^2 each), two m x m solves per prediction
+        predicted = Q + EAGER_REFERENCE
+        count_exp = n * m + predicted * m
+        count_flop = 2 * n * m * m + 2 * n * m * dim + 2 * predicted * m * m
+    else:  # eager, exact GP: Cholesky and solve, prediction with bounded variance
         count_exp = n * n + Q * n
         count_flop = n**3 / 3 + 2 * n * n * (dim + 1) + 2 * Q * n * 300
     return count_flop / flops + count_exp / exps, f"{count_flop:.2g} FLOP + {count_exp:.2g} exp"
@@ -153,26 +174,37 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="n = 3000 only, fewer repeats")
     parser.add_argument("--memory-iterations", type=int, default=5)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--learners", default=",".join(LEARNER_NAMES),
+                        help="comma-separated benchmark names (default: all)")
+    parser.add_argument("--scaling-only", action="store_true",
+                        help="only part 4 (tell + ask as n grows)")
     args = parser.parse_args()
     repeats = 3 if args.quick else args.repeats
+    names = tuple(name for name in args.learners.split(",") if name)
+    unknown = set(names) - set(LEARNER_NAMES)
+    if unknown:
+        parser.error(f"unknown learners {sorted(unknown)}; choose from {LEARNER_NAMES}")
     task = npss.make_task("hole")
+    if args.scaling_only:
+        scaling(task, names, repeats)
+        return
     flops, exps = rates()
     print(f"machine: {flops / 1e9:.1f} GFLOP/s (1-thread GEMM), {exps / 1e9:.2f} Gexp/s")
     memory = hole_memory(3000, args.memory_iterations)
     print(f"hole memory: n = {len(memory)} after {args.memory_iterations} memory-learner "
           f"iterations; Q = {Q}, D = {task.param_dim}, d_c = {memory.contexts.shape[1]}")
-    print(f"{'learner':8s} {'tell':>7s} {'ask':>7s} {'select':>7s} {'sel/it':>7s} "
+    print(f"{'learner':11s} {'tell':>7s} {'ask':>7s} {'select':>7s} {'sel/it':>7s} "
           f"{'iter':>7s} {'floor':>7s} {'x floor':>7s}  counts")
-    for name in LEARNER_NAMES:
+    for name in names:
         result = time_learner(name, task, memory, repeats)
         selection = per_iteration = 0.0
-        if name in ("hybrid", "eager"):
-            learner = npss.make_learner(name, task)
+        if name == "hybrid" or name.startswith("eager"):
+            learner = make(name, task)
             selection = time_selection(name, task, memory, max(1, repeats // 2))
             per_iteration = selection / max(learner.config.cv_every, 1)
         total = result["total"] + per_iteration
         seconds, counts = floor(name, len(memory), task.param_dim, result, flops, exps)
-        print(f"{name:8s} {result['tell']:7.3f} {result['ask']:7.3f} {selection:7.3f} "
+        print(f"{name:11s} {result['tell']:7.3f} {result['ask']:7.3f} {selection:7.3f} "
               f"{per_iteration:7.3f} {total:7.3f} {seconds:7.3f} {total / seconds:7.1f}  {counts}"
               + (f"  (selection {per_iteration / total:.0%} of the iteration)"
                  if selection else ""))
@@ -181,21 +213,32 @@ def main() -> None:
         print(line)
     if args.quick:
         return
+    scaling(task, names, repeats)
+
+
+def scaling(task, names: tuple[str, ...], repeats: int) -> None:
+    """Part 4: median tell + ask at each n of N_SCALING and the fitted exponent of t ~ n^a."""
     print(f"scaling: tell + ask, Q = {Q}, initial hole memories")
-    for name in LEARNER_NAMES:
+    memories = {}
+    for name in names:
         sizes, times = [], []
         for n in N_SCALING:
-            if name == "eager" and n > 3000:
-                print(f"  {name:8s} n = {n:6d}: skipped (exact GP: O(n^3) Cholesky per ML-II "
-                      f"step and an n x n kernel, {8 * n * n / 1e9:.1f} GB)")
+            if getattr(make(name, task).config, "gp_method", "") == "exact" and n > 3000:
+                print(f"  {name:11s} n = {n:6d}: skipped (exact GP: an n x n kernel, "
+                      f"{8 * n * n / 1e9:.1f} GB, and an O(n^3) Cholesky)")
                 continue
-            result = time_learner(name, task, hole_memory(n, 0), max(2, repeats // 2))
+            if n not in memories:
+                memories[n] = hole_memory(n, 0)
+            result = time_learner(name, task, memories[n], max(2, repeats // 2))
             sizes.append(n)
             times.append(result["total"])
-            print(f"  {name:8s} n = {n:6d}: {result['total']:.3f} s", flush=True)
+            extra = (f" (tell {result['tell']:.3f} s, ask {result['ask']:.3f} s, "
+                     f"m = {result['gp_inducing_points']:.0f})"
+                     if result.get("gp_inducing_points") else "")
+            print(f"  {name:11s} n = {n:6d}: {result['total']:.3f} s{extra}", flush=True)
         if len(sizes) > 1:
             slope = np.polyfit(np.log(sizes), np.log(times), 1)[0]
-            print(f"  {name:8s} fitted exponent t ~ n^{slope:.2f}")
+            print(f"  {name:11s} fitted exponent t ~ n^{slope:.2f}")
 
 
 if __name__ == "__main__":
