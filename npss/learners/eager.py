@@ -8,8 +8,8 @@ docs/algorithms.md#sec-5.10. ``tell`` runs the weighting step
 (``npss.weighting.global_weighting``, NP-REPS with whitened Nystrom features) and the fitting step:
 mean-1 weights d = n p, the weighted mean and std of theta per dimension, Y = (Theta - theta_p) / s,
 ML-II of the GP hyperparameters on a deterministic weight-stratified subsample (warm-started,
-capped), then the policy GP on all kept points: with ``gp_method`` = "sparse" the DTC GP on at
-most ``gp_inducing_points`` greedily chosen inducing contexts, O(n m^2)
+capped), then the policy GP on all kept points: with ``gp_method`` = "sparse" (default) the DTC
+GP on at most ``gp_inducing_points`` greedily chosen inducing contexts, O(n m^2)
 (docs/algorithms.md#sec-5.13), with "exact" one full-n factorisation; either with the jitter
 policy (docs/algorithms.md#sec-5.8): jitter levels, then the previous hyperparameters, then the
 previous policy (before any policy exists: the task's initial distribution). ``ask`` evaluates
@@ -93,21 +93,27 @@ class EagerConfig(GlobalWeightingConfig):
     15-20."""
     gp_ftol: float = 1e-6
     """ML-II relative NLML-reduction tolerance: 1e-6 of an NLML of ~nD = 3e4 is 0.03 nats."""
-    gp_subsample: int = 600
+    gp_subsample: int = 300
     """ML-II runs on this many points (keeping their d) when n is larger; docs/algorithms.md#sec-5.7
-    (a) suggests 1000. 600 keeps the paper-scale tell (n = 3000) under 1 s: measured 0.8 s against
-    1.1-1.6 s with 1000, for the same 10-15 NLML evaluations per warm-started fit."""
+    (a) suggests 1000. Default (not from the paper), measured with the sparse GP on the hole task:
+    on 600 points ML-II was most of the fitting step (0.215 s, 7-8 NLML evaluations of 0.02-0.03
+    s), on 300 the step took 0.085 s, with the same held-out distance after 60 iterations (0.825 /
+    0.896 m against 0.825 / 0.887 m, seeds 0 / 1) and cart-pole return (500.0). With the exact GP
+    600 had kept the paper-scale tell under 1 s (0.8 s against 1.1-1.6 s with 1000)."""
     gp_jitter_levels: tuple[float, ...] = (1e-8, 1e-6, 1e-4)
     """Relative jitters (times s_f^2 = mean diag K_f) tried after none;
     docs/algorithms.md#sec-5.8."""
     gp_min_weight: float = 1e-12
     """Points with d = n p below this are left out (noise >= 1e12 sigma_n^2: no influence, and
     sigma_n^2 / d stays finite); docs/algorithms.md#sec-5.6 offers 1e-6 as an option."""
-    gp_method: str = "exact"
+    gp_method: str = "sparse"
     """The policy GP fitted at the ML-II hyperparameters on all n points: "sparse", the
     inducing-point (DTC) GP on at most ``gp_inducing_points`` greedily chosen training contexts,
     O(n m^2) (docs/algorithms.md#sec-5.13); "exact", one n x n Cholesky, O(n^3) (the form of
-    docs/algorithms.md#sec-5.6)."""
+    docs/algorithms.md#sec-5.6). Default (not from the paper), measured (docs/algorithms.md#sec-10):
+    on the hole task the mean iteration took 0.28-0.33 s against 3.6 s with the exact GP (2 busy
+    cores), with the same held-out distance after 60 iterations within the spread of seeds, and
+    cart-pole's final return 500.0 (2 trials) in both."""
     gp_inducing_points: int = 500
     """The most inducing points m of the sparse GP (docs/algorithms.md#sec-5.13); it costs O(n m^2)
     per tell. Default (not from the paper): the cap that ``gp_inducing_tolerance`` reaches only
