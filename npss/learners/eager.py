@@ -112,8 +112,8 @@ class EagerConfig(GlobalWeightingConfig):
     O(n m^2) (docs/algorithms.md#sec-5.13); "exact", one n x n Cholesky, O(n^3) (the form of
     docs/algorithms.md#sec-5.6). Default (not from the paper), measured (docs/algorithms.md#sec-10):
     on the hole task the mean iteration took 0.28-0.33 s against 3.6 s with the exact GP (2 busy
-    cores), with the same held-out distance after 60 iterations within the spread of seeds, and
-    cart-pole's final return 500.0 (2 trials) in both."""
+    cores; 0.25 s at a lighter load), with the same held-out distance after 60 iterations within
+    the spread of seeds, and cart-pole's final return 500.0 (2 trials) in both."""
     gp_inducing_points: int = 500
     """The most inducing points m of the sparse GP (docs/algorithms.md#sec-5.13); it costs O(n m^2)
     per tell. Default (not from the paper): the cap that ``gp_inducing_tolerance`` reaches only
