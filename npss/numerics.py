@@ -114,7 +114,15 @@ def unpack(packed: Array, dim: int) -> Array:
 TINY_WEIGHT = 1e-300
 
 
+#: Exponents are clamped at this before np.exp where the result is flushed anyway: exp(-700) ~
+#: 1e-304 lies below TINY_WEIGHT, so the flushed weights are the same, and np.exp is 10-20x
+#: slower on arguments whose result underflows (measured: 23 ms instead of 2.3 ms on a 600 x 3000
+#: array of the local duals late in the hole task, where 16 % of the weights underflow).
+EXP_FLOOR = -700.0
+
+
 def flush_tiny(weights: Array, floor: float = TINY_WEIGHT) -> Array:
-    """Set entries of ``weights`` below ``floor`` (and so every subnormal) to 0, in place."""
-    weights[weights < floor] = 0.0
-    return weights
+    """Set entries of the non-negative ``weights`` below ``floor`` (and so every subnormal) to 0,
+    in place. A multiplication by the mask, ~3x faster than a masked assignment when many entries
+    are flushed (measured on 600 x 3000)."""
+    return np.multiply(weights, weights >= floor, out=weights)

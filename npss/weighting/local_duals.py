@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from npss.numerics import flush_tiny, packed_indices
+from npss.numerics import EXP_FLOOR, flush_tiny, packed_indices
 from npss.preprocessing import RETURN_TRANSFORMS
 from npss.samples import Array
 
@@ -154,6 +154,7 @@ def _evaluate(x: Array, log_q: Array, problem: _Problem, phi_hat: Array, eps: Ar
     ell += log_q
     peak = ell.max(axis=1)
     ell -= peak[:, None]
+    np.maximum(ell, EXP_FLOOR, out=ell)  # underflowing exps are slow; they are flushed anyway
     np.exp(ell, out=ell)
     flush_tiny(ell)  # every row keeps its maximum, 1; subnormals would slow the GEMMs down
     total = ell.sum(axis=1)
