@@ -5,6 +5,8 @@ written with scipy.special.logsumexp(..., b=q), and the optimality conditions
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -14,7 +16,13 @@ from scipy.special import logsumexp
 
 import npss
 from npss.preprocessing import linear_features, standardise_returns
-from npss.weighting.local_duals import LocalDualConfig, capped_epsilon, solve_local_duals
+from npss.weighting.local_duals import (
+    LocalDualConfig,
+    capped_epsilon,
+    seed_rows,
+    solve_local_duals,
+    warm_starts,
+)
 from npss.weighting.locality import LocalityConfig, adaptive_locality
 
 
@@ -84,6 +92,41 @@ def test_fifo_mixture_of_generations_converges() -> None:
     np.testing.assert_allclose(sol.kl, eps, atol=1e-7)
 
 
+def test_warm_starts_from_the_nearest_seed_match_cold_starts() -> None:
+    """Seeds (every stride-th query) start cold, every query from its nearest seed's solution
+    (docs/algorithms.md#sec-6.3): the same optimum to the Newton tolerance, fewer iterations,
+    deterministic."""
+    rng = np.random.default_rng(4)
+    contexts = rng.uniform(size=(1500, 3))
+    raw = np.sin(3 * contexts[:, 0]) + contexts[:, 2] ** 2 + 0.3 * rng.normal(size=1500)
+    returns, _ = standardise_returns(raw)
+    queries = rng.uniform(size=(160, 3))
+    locality = adaptive_locality(queries, contexts, LocalityConfig(), 120)
+    eps = capped_epsilon(1.0, locality.ess)
+    phi = linear_features(contexts)
+    config = LocalDualConfig()
+    cold = solve_local_duals(locality.log_q, returns, phi, eps, config, q=locality.q)
+    seeds = seed_rows(160, config.dual_seed_stride)
+    assert seeds.tolist() == list(range(0, 160, 8)) and seed_rows(160, 1).size == 0
+    seeded = solve_local_duals(locality.log_q[seeds], returns, phi, eps[seeds], config)
+    start = warm_starts(queries, queries[seeds], seeded)
+    np.testing.assert_array_equal(start[seeds], np.c_[seeded.eta, seeded.nu])
+    warm = solve_local_duals(locality.log_q, returns, phi, eps, config, q=locality.q, start=start)
+    again = solve_local_duals(locality.log_q, returns, phi, eps, config, q=locality.q, start=start)
+    assert cold.converged.all() and warm.converged.all()
+    assert warm.iterations.mean() < 0.7 * cold.iterations.mean()
+    assert warm.iterations[seeds].max() <= 1
+    np.testing.assert_allclose(warm.eta, cold.eta, rtol=1e-5)
+    np.testing.assert_allclose(warm.weights, cold.weights, rtol=1e-5, atol=1e-12)
+    np.testing.assert_allclose(warm.kl, cold.kl, atol=1e-7)
+    np.testing.assert_allclose(warm.ess, cold.ess, rtol=1e-6)
+    for field in ("eta", "nu", "weights", "iterations"):
+        np.testing.assert_array_equal(getattr(again, field), getattr(warm, field))
+    # seeds that did not converge are never used; none usable: cold starts
+    stuck = dataclasses.replace(seeded, converged=np.zeros(seeds.size, dtype=bool))
+    assert warm_starts(queries, queries[seeds], stuck) is None
+
+
 def test_epsilon_cap() -> None:
     np.testing.assert_allclose(capped_epsilon(1.0, np.array([1.0, 4.0, 1e6])),
                                [0.0, 0.5 * np.log(4.0), 1.0])
@@ -128,7 +171,7 @@ def test_weights_are_invariant_to_a_return_shift(seed: int, shift: float) -> Non
     [("epsilon", 0.0), ("eta_min", -1.0), ("eta0", 1e7), ("newton_tol", 0.0),
      ("eta_max_shrink", 1.0),
      ("newton_max_iter", 0), ("fraction_to_boundary", 1.0), ("armijo", 0.6),
-     ("max_backtracks", 0)],
+     ("max_backtracks", 0), ("dual_seed_stride", -1)],
 )
 def test_config_validation_names_the_key(key: str, value: float) -> None:
     with pytest.raises(ValueError, match=f"learner.{key}"):

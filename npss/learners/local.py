@@ -57,6 +57,10 @@ class LocallyWeightedLearner(Learner):
         """The once-per-iteration weighting step (none for the memory-based learner)."""
         return {}
 
+    def _prepare_queries(self, queries: Array, min_ess: float) -> None:  # noqa: B027
+        """Work shared by all queries of one ask before its chunks (timed with the weighting
+        phase; the memory learner's warm-start seeds, none for the hybrid)."""
+
     @abstractmethod
     def _fit_weights(self, locality: Locality) -> tuple[Array, dict[str, Array]]:
         """Fit weights P (m, n) for the queries of ``locality`` and their per-query records."""
@@ -72,6 +76,8 @@ class LocallyWeightedLearner(Learner):
             raise ValueError(f"{self.name} learner: ask needs at least one context")
         queries = box_normalise(contexts, self.task.context_low, self.task.context_high)
         min_ess = self.config.min_ess_q_per_dim * self.task.param_dim
+        with timer(self.weighting_phase):
+            self._prepare_queries(queries, min_ess)
         policies, records = fit_queries(self.memory, queries, self.config, min_ess,
                                         self._fit_weights, timer, self.weighting_phase)
         diagnostics = self._weighting_diagnostics(records)

@@ -21,7 +21,7 @@ uses linear features phi = c^ - c-bar (``LocalDualConfig``).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -37,19 +37,22 @@ from npss.weighting.local_duals import (
     LocalDualSolution,
     capped_epsilon,
     reference_solution,
+    seed_rows,
     solve_local_duals,
+    warm_starts,
 )
 from npss.weighting.locality import (
     LOCALITY_DIAGNOSTICS,
     Locality,
     LocalityConfig,
+    adaptive_locality,
     locality_diagnostics,
 )
 
 WEIGHTING_DIAGNOSTICS = (
     "eta_median", "eta_min", "kl_mean", "kl_max", "kl_error_max", "epsilon_min", "ess_p_min",
     "ess_p_median", "dual_iters_mean", "dual_iters_max", "dual_unconverged", "eta_at_bound",
-    "degenerate_returns",
+    "degenerate_returns", "dual_seed_iters_mean",
 )
 
 
@@ -60,18 +63,38 @@ class MemoryConfig(LocalityConfig, LocalDualConfig, LocalFitConfig):
 
 
 def local_weights(
-    memory: MemoryArrays, locality: Locality, config: MemoryConfig
+    memory: MemoryArrays, locality: Locality, config: MemoryConfig, start: Array | None = None
 ) -> LocalDualSolution:
-    """Alg. 2 weighting step after the locality: the local duals, or p = q for degenerate
-    returns (docs/algorithms.md#sec-9 item 13)."""
+    """Alg. 2 weighting step after the locality: the local duals (from ``start`` per query, or
+    cold), or p = q for degenerate returns (docs/algorithms.md#sec-9 item 13)."""
     epsilon = capped_epsilon(config.epsilon, locality.ess)
     if memory.degenerate:
         return reference_solution(
             locality.q, locality.ess, epsilon, config.eta_max, memory.features.shape[1]
         )
-    return solve_local_duals(
-        locality.log_q, memory.returns, memory.features, epsilon, config, q=locality.q
-    )
+    return solve_local_duals(locality.log_q, memory.returns, memory.features, epsilon, config,
+                             q=locality.q, start=start)
+
+
+@dataclass(frozen=True)
+class Seeds:
+    """The seed queries of one ask (s, d_c), box-normalised, and their cold-started duals: the
+    warm starts of every query of that ask (docs/algorithms.md#sec-6.3)."""
+
+    queries: Array
+    solution: LocalDualSolution
+
+
+def solve_seeds(
+    memory: MemoryArrays, queries: Array, config: MemoryConfig, min_ess: float
+) -> Seeds | None:
+    """The duals of every ``config.dual_seed_stride``-th query of the ask from eta0, nu = 0
+    (None: no warm starts, for stride <= 1, degenerate returns or a single query)."""
+    rows = seed_rows(queries.shape[0], config.dual_seed_stride)
+    if rows.size == 0 or memory.degenerate:
+        return None
+    locality = adaptive_locality(queries[rows], memory.contexts, config, min_ess)
+    return Seeds(queries[rows], local_weights(memory, locality, config))
 
 
 def weighting_record(locality: Locality, dual: LocalDualSolution) -> dict[str, Array]:
@@ -115,9 +138,23 @@ class MemoryLearner(LocallyWeightedLearner):
     )
     weighting_phase: ClassVar[str] = "t_weighting"
 
+    def __init__(self, task: Any, config: MemoryConfig | None = None) -> None:
+        super().__init__(task, config)
+        self.seeds: Seeds | None = None
+
+    def _prepare_queries(self, queries: Array, min_ess: float) -> None:
+        """Solve the seed queries of this ask, the warm starts of all its duals."""
+        self.seeds = solve_seeds(self.memory, queries, self.config, min_ess)
+
     def _fit_weights(self, locality: Locality) -> tuple[Array, dict[str, Array]]:
-        dual = local_weights(self.memory, locality, self.config)
+        start = None
+        if self.seeds is not None:
+            start = warm_starts(locality.queries, self.seeds.queries, self.seeds.solution)
+        dual = local_weights(self.memory, locality, self.config, start)
         return dual.weights, weighting_record(locality, dual)
 
     def _weighting_diagnostics(self, records: dict[str, Array]) -> dict[str, float]:
-        return weighting_diagnostics(records, self.memory.degenerate)
+        # the seeds of this ask (every ask solves its own before its chunks)
+        seeds = self.seeds.solution.iterations if self.seeds is not None else np.zeros(1)
+        return {**weighting_diagnostics(records, self.memory.degenerate),
+                "dual_seed_iters_mean": float(seeds.mean())}

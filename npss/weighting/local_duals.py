@@ -28,6 +28,7 @@ from threadpoolctl import threadpool_limits
 from npss.numerics import EXP_FLOOR, flush_tiny, packed_indices
 from npss.preprocessing import RETURN_TRANSFORMS
 from npss.samples import Array
+from npss.weighting.locality import squared_distances
 
 
 @dataclass(frozen=True)
@@ -39,10 +40,19 @@ class LocalDualConfig:
     """Local KL bound eps (capped per query at 1/2 log ESS_q). Default (not from the paper):
     measured ESS_p median 48 at eps = 1 (docs/algorithms.md#sec-10, range 0.5-1.5)."""
     eta0: float = 1.0
-    """Start value of eta for every query, every iteration. Default (not from the paper): eta is
-    O(1) on standardised returns (docs/algorithms.md#sec-10). Warm-starting from the previous
-    iteration's median eta was measured to need more Newton steps (4-9 instead of 3-6), so there
-    is none."""
+    """Start value of eta of the seed queries (every query if ``dual_seed_stride`` <= 1), every
+    iteration. Default (not from the paper): eta is O(1) on standardised returns
+    (docs/algorithms.md#sec-10). Warm-starting every query from the previous iteration's median
+    eta was measured to need more Newton steps (4-9 instead of 3-6)."""
+    dual_seed_stride: int = 8
+    """Per-query warm starts within one ask (docs/algorithms.md#sec-6.3): every
+    ``dual_seed_stride``-th query of the ask (a seed) is solved first from eta0, nu = 0; every
+    query then starts from the solution (eta, nu) of the nearest converged seed in c^. 0 or 1:
+    every query starts from eta0, nu = 0. Default (not from the paper), measured on a hole memory
+    (n = 3000, Q = 600, iteration 30): 8.8 mean (max 12) Newton iterations cold; warm-started 3.4
+    (max 7) at stride 8, 2.8 (max 9) at 4, 3.8 (max 15) at 16, plus the seeds' 8.8; the 600 duals
+    took 0.19 s instead of 0.31 s (medians of 7, 2 busy cores); eta agrees to 2e-7 (relative),
+    the weights to 2e-8."""
     eta_min: float = 1e-6
     """Lower bound of eta. Default (not from the paper): reaching it signals collapse."""
     eta_max: float = 1e6
@@ -93,6 +103,8 @@ class LocalDualConfig:
                 "learner.fraction_to_boundary must be in (0, 1) and learner.armijo in (0, 0.5), "
                 f"got {self.fraction_to_boundary} and {self.armijo}"
             )
+        if int(self.dual_seed_stride) < 0:
+            raise ValueError(f"learner.dual_seed_stride must be >= 0, got {self.dual_seed_stride}")
         for key in ("newton_max_iter", "max_backtracks"):
             if int(getattr(self, key)) < 1:
                 raise ValueError(f"learner.{key} must be >= 1, got {getattr(self, key)}")
@@ -256,22 +268,48 @@ def solve_local_duals(
     epsilon: Array,
     config: LocalDualConfig,
     q: Array | None = None,
+    start: Array | None = None,
 ) -> LocalDualSolution:
     """Solve the Q local duals. log_q (Q, n) row-normalised, returns R~ (n,), features phi (n, d_c)
     centred, epsilon (Q,) per-query bounds (already capped), q = exp(log q) (Q, n) if the caller
-    has it already. Every dual starts at eta = config.eta0, nu = 0."""
+    has it already, start x = [eta, nu] (Q, 1 + d_c) per query (e.g. from ``warm_starts``); without
+    it every dual starts at eta = config.eta0, nu = 0."""
     with threadpool_limits(int(config.dual_threads) or None, user_api="blas"):
-        return _solve(log_q, returns, features, epsilon, config, q)
+        problem = _problem(np.asarray(returns, dtype=np.float64),
+                           np.asarray(features, np.float64))
+        phi_hat = (np.exp(log_q) if q is None else q) @ problem.z[:, 1:]
+        if start is None:
+            x = np.zeros((log_q.shape[0], problem.z.shape[1]))
+            x[:, 0] = config.eta0
+        else:
+            x = np.array(start, dtype=np.float64)
+        return _solve(log_q, problem, phi_hat, epsilon, config, x)
+
+
+def seed_rows(count: int, stride: int) -> np.ndarray:
+    """The seed queries of the warm starts among ``count`` queries: every ``stride``-th one
+    (none if stride <= 1, docs/algorithms.md#sec-6.3)."""
+    return np.arange(0, count, int(stride)) if int(stride) > 1 and count > 1 else np.arange(0)
+
+
+def warm_starts(queries: Array, seeds: Array, solution: LocalDualSolution) -> Array | None:
+    """Start points x = [eta, nu] (m, 1 + d_c) for box-normalised queries (m, d_c): the solution of
+    the nearest of the seed queries (s, d_c) that ``solution`` solved and that converged
+    (docs/algorithms.md#sec-6.3); ties go to the first seed. None (cold starts) if no seed
+    converged."""
+    usable = np.flatnonzero(solution.converged & ~solution.eta_at_bound)
+    if usable.size == 0:
+        return None
+    nearest = usable[np.argmin(squared_distances(queries, seeds[usable]), axis=1)]
+    return np.concatenate([solution.eta[nearest, None], solution.nu[nearest]], axis=1)
 
 
 def _solve(
-    log_q: Array, returns: Array, features: Array, epsilon: Array, config: LocalDualConfig,
-    q: Array | None,
+    log_q: Array, problem: _Problem, phi_hat: Array, epsilon: Array, config: LocalDualConfig,
+    x: Array,
 ) -> LocalDualSolution:
-    problem = _problem(np.asarray(returns, dtype=np.float64), np.asarray(features, np.float64))
-    phi_hat = (np.exp(log_q) if q is None else q) @ problem.z[:, 1:]
-    x = np.zeros((log_q.shape[0], problem.z.shape[1]))
-    x[:, 0] = config.eta0
+    """The damped Newton method for the rows of log q from x = [eta, nu] (m, k)."""
+    epsilon = np.asarray(epsilon, dtype=np.float64)
     it = _Iterates(x, *_evaluate(x, log_q, problem, phi_hat, epsilon))
     iterations = np.zeros(log_q.shape[0], dtype=np.int64)
     stalled = np.zeros(log_q.shape[0], dtype=bool)
@@ -292,7 +330,7 @@ def _solve(
         weights=weights,
         kl=it.kl,
         ess=1.0 / np.einsum("ij,ij->i", weights, weights),
-        epsilon=np.asarray(epsilon, dtype=np.float64),
+        epsilon=epsilon,
         iterations=iterations,
         converged=grad_norm < config.newton_tol,
         eta_at_bound=(eta <= 2.0 * config.eta_min) | (eta >= 0.5 * config.eta_max),

@@ -70,13 +70,15 @@ class LocalityConfig:
 @dataclass(frozen=True)
 class Locality:
     """Locality of Q queries over n samples: log q (Q, n) row-normalised, q = exp(log q) (Q, n),
-    ESS_q (Q,), the bandwidth h used per query (Q,) and how often it was widened (Q,) int."""
+    ESS_q (Q,), the bandwidth h used per query (Q,), how often it was widened (Q,) int, and the
+    box-normalised queries c^* (Q, d_c) (None if not recorded)."""
 
     log_q: Array
     q: Array
     ess: Array
     bandwidth: Array
     widenings: np.ndarray
+    queries: Array | None = None
 
 
 def squared_distances(queries: Array, contexts: Array) -> Array:
@@ -133,7 +135,7 @@ def adaptive_locality(
                                      config.bandwidth_max)
         widenings[rows] += 1
         log_q[rows], q[rows], ess[rows] = _gaussian(distances[rows], bandwidth[rows])
-    return Locality(log_q, q, ess, bandwidth, widenings)
+    return Locality(log_q, q, ess, bandwidth, widenings, np.asarray(queries, dtype=np.float64))
 
 
 #: Default (not from the paper): rows of q * d summing below this are redone in the log domain.
