@@ -21,6 +21,7 @@ from abc import abstractmethod
 from typing import Any, ClassVar
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from npss.fitting.local_fit import (
     GenerationTracker,
@@ -76,10 +77,14 @@ class LocallyWeightedLearner(Learner):
             raise ValueError(f"{self.name} learner: ask needs at least one context")
         queries = box_normalise(contexts, self.task.context_low, self.task.context_high)
         min_ess = self.config.min_ess_q_per_dim * self.task.param_dim
-        with timer(self.weighting_phase):
-            self._prepare_queries(queries, min_ess)
-        policies, records = fit_queries(self.memory, queries, self.config, min_ess,
-                                        self._fit_weights, timer, self.weighting_phase)
+        # The whole per-query loop on fit_threads BLAS threads (the duals set their own): BLAS
+        # calls outside a limit (e.g. the hybrid's u @ log d) ran on 2 threads, whose spinning
+        # workers then slowed every following numpy pass (measured: reweight 44 ms, 10 ms on 1).
+        with threadpool_limits(int(self.config.fit_threads) or None, user_api="blas"):
+            with timer(self.weighting_phase):
+                self._prepare_queries(queries, min_ess)
+            policies, records = fit_queries(self.memory, queries, self.config, min_ess,
+                                            self._fit_weights, timer, self.weighting_phase)
         diagnostics = self._weighting_diagnostics(records)
         return policies.mean, policies.covariance, {**diagnostics, **fit_diagnostics(policies)}
 
