@@ -234,3 +234,19 @@ def test_learns_the_contextual_quadratic(name: str) -> None:
                         task.evaluate(proposals.thetas, contexts))
         samples = samples.append(batch).last(300)
     assert -task.evaluate(proposals.means, contexts).mean() < 0.3 * prior_cost
+
+
+@pytest.mark.parametrize("name", (*LOCAL_LEARNERS, "creps"))
+def test_predict_mean_gives_the_means_of_ask(name: str) -> None:
+    """The held-out evaluation's mean-only path (no Sigma_old, CECER or sampling) gives the
+    means of ``ask`` bit for bit, before the first tell and after it, over several chunks, at the
+    hole task's dimensions (D = 30, d_c = 3), so the logged evaluation is unchanged."""
+    task = npss.make_task("quadratic", param_dim=30, context_dim=3)
+    learner = make(name, task, **({} if name == "creps" else {"query_chunk": 40}))
+    contexts = task.sample_contexts(100, np.random.default_rng(5))
+    np.testing.assert_array_equal(learner.predict_mean(contexts),
+                                  learner.ask(contexts, np.random.default_rng(0)).means)
+    learner.tell(memory_samples(task, 900, seed=6))
+    means = learner.predict_mean(contexts)
+    np.testing.assert_array_equal(means, learner.ask(contexts, np.random.default_rng(0)).means)
+    np.testing.assert_array_equal(means, learner.ask(contexts, np.random.default_rng(9)).means)

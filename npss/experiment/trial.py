@@ -221,8 +221,9 @@ def run_trial(
 def _evaluate_mean(
     task: Task, learner: Any, contexts: np.ndarray, seed: int, where: str, drop: bool
 ) -> dict[str, float]:
-    """Return of the policy mean on the held-out contexts (same start states every time)."""
-    means = learner.ask(contexts, np.random.default_rng(0)).means
+    """Return of the policy mean on the held-out contexts (same start states every time);
+    ``predict_mean`` gives the means of ``ask``, without its covariances where it can."""
+    means = learner.predict_mean(contexts)
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(2,)))
     episodes, valid = _rollout(task, means, contexts, rng, f"{where} (evaluation)", drop)
     if not valid.any():

@@ -37,6 +37,7 @@ from npss.fitting.regression import (
     PSD_TOLERANCE,
     Design,
     prepare_design,
+    solve_mean,
     solve_moments,
     weighted_moments,
 )
@@ -335,6 +336,27 @@ def fit_local(
         return _fit_local(memory, weights, q, queries, config)
 
 
+def fit_local_means(
+    memory: MemoryArrays, weights: Array, queries: Array, config: LocalFitConfig
+) -> Array:
+    """Step 3 of docs/algorithms.md#sec-6.3 alone, the local means mu(c*) (m, D) for fit weights
+    (m, n) and box-normalised queries (m, d_c): the held-out evaluation of the policy mean needs
+    no covariance. The same arithmetic as the mean of ``fit_local``, so the same numbers."""
+    with threadpool_limits(int(config.fit_threads) or None, user_api="blas"):
+        design = memory.design
+        offsets = queries - memory.centre
+        moments = weighted_moments(design, weights, second=False)
+        ridge = slope_ridge(moments.gram, offsets, config.ridge_scale)
+        beta = solve_mean(design, moments, ridge, np.arange(design.inputs.shape[1]) > 0)
+        return _local_mean(offsets, beta)
+
+
+def _local_mean(offsets: Array, beta: Array) -> Array:
+    """mu(c*) = beta^T [1, c^* - c-bar] (m, D) from the query offsets (m, d_c), beta (m, k, D)."""
+    x_star = np.concatenate([np.ones((offsets.shape[0], 1)), offsets], axis=1)
+    return np.einsum("mk,mkd->md", x_star, beta)
+
+
 def _fit_local(
     memory: MemoryArrays, weights: Array, q: Array, queries: Array, config: LocalFitConfig
 ) -> LocalPolicies:
@@ -344,8 +366,7 @@ def _fit_local(
     ridge = slope_ridge(moments.gram, offsets, config.ridge_scale)
     penalise = np.arange(design.inputs.shape[1]) > 0
     fit = solve_moments(design, moments, weights, ridge, penalise, config.psd_tolerance)
-    x_star = np.concatenate([np.ones((offsets.shape[0], 1)), offsets], axis=1)
-    mean = np.einsum("mk,mkd->md", x_star, fit.beta)
+    mean = _local_mean(offsets, fit.beta)
     dim = mean.shape[1]
     rows, reference = reference_weights(q, memory.newest, config.entropy_reference)
     old_cov = unpack(reference @ memory.packed_covariances[rows], dim)
@@ -412,6 +433,23 @@ def fit_queries(
         records.append(record)
     joined = {key: np.concatenate([record[key] for record in records]) for key in records[0]}
     return concatenate_policies(parts), joined
+
+
+def fit_query_means(
+    memory: MemoryArrays,
+    queries: Array,
+    config: Any,
+    min_ess: float,
+    weigh: Callable[[Locality], tuple[Array, dict[str, Array]]],
+) -> Array:
+    """The local means alone (Q, D) for box-normalised queries (Q, d_c), ``config.query_chunk``
+    at a time: ``fit_queries`` without the covariances (Sigma_old, CECER), untimed."""
+    means = []
+    for rows in query_chunks(queries.shape[0], config.query_chunk):
+        locality = adaptive_locality(queries[rows], memory.contexts, config, min_ess)
+        weights, _ = weigh(locality)
+        means.append(fit_local_means(memory, weights, queries[rows], config))
+    return np.concatenate(means)
 
 
 FIT_DIAGNOSTICS = (

@@ -49,11 +49,12 @@ class Design:
 @dataclass(frozen=True)
 class Moments:
     """Weighted moments per query: G = E_p[x x^T] (Q,k,k), B = E_p[x y^T] (Q,k,D+1),
-    M = E_p[y y^T] (Q,D+1,D+1), and the row sums of the unnormalised weights (Q,)."""
+    M = E_p[y y^T] (Q,D+1,D+1) (None if only the mean is wanted), and the row sums of the
+    unnormalised weights (Q,)."""
 
     gram: Array
     cross: Array
-    second: Array
+    second: Array | None
     row_sums: Array
 
 
@@ -100,8 +101,11 @@ def prepare_design(inputs: Array, targets: Array) -> Design:
     return Design(inputs, centred, mean, features)
 
 
-def weighted_moments(design: Design, weights: Array) -> Moments:
-    """Moments of the design under each row of weights (Q, n) (non-negative, any positive sum)."""
+def weighted_moments(design: Design, weights: Array, second: bool = True) -> Moments:
+    """Moments of the design under each row of weights (Q, n) (non-negative, any positive sum);
+    with ``second=False`` only G and B, the moments the mean needs (``Moments.second`` is then
+    None), from the leading columns of ``design.features``: the same GEMM columns as with
+    ``second=True``, so the mean is the same (``tests/test_memory.py`` checks it bit for bit)."""
     weights = np.asarray(weights, dtype=np.float64)
     n, k = design.inputs.shape
     if weights.ndim != 2 or weights.shape[1] != n:
@@ -111,14 +115,15 @@ def weighted_moments(design: Design, weights: Array) -> Moments:
         raise ValueError("regression: weights must be finite and non-negative")
     if not np.all(row_sums > 0):
         raise ValueError("regression: every row of weights needs a positive sum")
-    # Moments are linear in the weights: normalise the (Q, F) result, not the (Q, n) weights.
-    moments = (weights @ design.features) / row_sums[:, None]
     q, width = weights.shape[0], design.centred.shape[1] + 1
     split = k * k + k * width
+    # Moments are linear in the weights: normalise the (Q, F) result, not the (Q, n) weights.
+    features = design.features if second else design.features[:, :split]
+    moments = (weights @ features) / row_sums[:, None]
     return Moments(
         gram=moments[:, : k * k].reshape(q, k, k),
         cross=moments[:, k * k : split].reshape(q, k, width),
-        second=unpack(moments[:, split:], width),
+        second=unpack(moments[:, split:], width) if second else None,
         row_sums=row_sums,
     )
 
@@ -153,18 +158,9 @@ def _fails_psd_check(covariance: Array, tolerance: float) -> np.ndarray:
         return np.linalg.eigvalsh(covariance)[:, 0] < -shift
 
 
-def solve_moments(
-    design: Design,
-    moments: Moments,
-    weights: Array,
-    ridge: Array,
-    penalise: np.ndarray,
-    psd_tolerance: float = PSD_TOLERANCE,
-) -> LinearGaussianFit:
-    """The Q fits from their moments. ridge (Q,) absolute values (or a scalar), penalise (k,) bool
-    mask of the ridge-penalised input columns; weights (Q, n) are needed for exact recomputes."""
+def _augmented_beta(moments: Moments, ridge: Array, penalise: np.ndarray) -> Array:
+    """[beta~ | m] (Q, k, D+1) from G and B: the normal equations with the slope ridge."""
     q, k = moments.gram.shape[:2]
-    d = design.centred.shape[1]
     ridge = np.asarray(ridge, dtype=np.float64)
     if ridge.shape not in ((), (q,)):
         raise ValueError(
@@ -177,7 +173,33 @@ def solve_moments(
     if not np.all(np.isfinite(ridge)) or np.any(ridge < 0):
         raise ValueError("regression: ridge values must be finite and >= 0")
     system = moments.gram + ridge[:, None, None] * np.diag(penalise.astype(np.float64))
-    beta_aug = _solve(system, moments.cross)  # (Q, k, D+1): [beta~ | m]
+    return _solve(system, moments.cross)
+
+
+def _fold_beta(design: Design, beta_aug: Array) -> Array:
+    """beta (Q, k, D) on the uncentred targets from [beta~ | m]."""
+    d = design.centred.shape[1]
+    return beta_aug[:, :, :d] + beta_aug[:, :, d:] * design.mean
+
+
+def solve_mean(design: Design, moments: Moments, ridge: Array, penalise: np.ndarray) -> Array:
+    """beta (Q, k, D) alone, from G and B (no covariance): the same arithmetic as the beta of
+    ``solve_moments``."""
+    return _fold_beta(design, _augmented_beta(moments, ridge, penalise))
+
+
+def solve_moments(
+    design: Design,
+    moments: Moments,
+    weights: Array,
+    ridge: Array,
+    penalise: np.ndarray,
+    psd_tolerance: float = PSD_TOLERANCE,
+) -> LinearGaussianFit:
+    """The Q fits from their moments. ridge (Q,) absolute values (or a scalar), penalise (k,) bool
+    mask of the ridge-penalised input columns; weights (Q, n) are needed for exact recomputes."""
+    d = design.centred.shape[1]
+    beta_aug = _augmented_beta(moments, ridge, penalise)  # (Q, k, D+1): [beta~ | m]
     b_t = np.swapaxes(beta_aug, 1, 2)
     cross_term = b_t @ moments.cross
     s_aug = moments.second - cross_term - np.swapaxes(cross_term, 1, 2)
@@ -195,8 +217,7 @@ def solve_moments(
     for j in np.flatnonzero(recomputed):  # rare: only rows that failed the PSD check
         exact = _exact_covariance(design, weights[j], beta_aug[j])
         covariance[j] = 0.5 * (exact + exact.T)
-    beta = beta_aug[:, :, :d] + beta_aug[:, :, d:] * mean
-    return LinearGaussianFit(beta, covariance, recomputed)
+    return LinearGaussianFit(_fold_beta(design, beta_aug), covariance, recomputed)
 
 
 def weighted_linear_gaussian(

@@ -136,14 +136,26 @@ class Learner(ABC):
         self.samples = samples
         return {**diagnostics, **timer.times}
 
-    def ask(self, contexts: Array, rng: np.random.Generator) -> Proposals:
-        """Proposals for the query contexts (Q, d_c)."""
+    def _check_contexts(self, contexts: Array) -> Array:
+        """The query contexts as a finite float64 (Q, d_c) array, or a ValueError."""
         contexts = np.asarray(contexts, dtype=np.float64)
         dc = self.task.context_dim
         if contexts.ndim != 2 or contexts.shape[1] != dc:
             raise ValueError(f"ask: contexts must have shape (Q, {dc}), got {contexts.shape}")
         if not np.all(np.isfinite(contexts)):
             raise ValueError("ask: contexts contain NaN or inf")
+        return contexts
+
+    def predict_mean(self, contexts: Array) -> Array:
+        """The means of the search distribution at the contexts (Q, D), what the held-out
+        evaluation runs: ``ask(contexts, default_rng(0)).means`` here; a learner may override it
+        with a cheaper path that gives the same numbers (the locally weighted learners skip the
+        covariances)."""
+        return self.ask(contexts, np.random.default_rng(0)).means
+
+    def ask(self, contexts: Array, rng: np.random.Generator) -> Proposals:
+        """Proposals for the query contexts (Q, d_c)."""
+        contexts = self._check_contexts(contexts)
         if not isinstance(rng, np.random.Generator):
             raise TypeError(f"ask needs a numpy.random.Generator, got {type(rng).__name__}")
         timer = Timer()

@@ -28,6 +28,7 @@ from npss.fitting.local_fit import (
     MemoryArrays,
     fit_diagnostics,
     fit_queries,
+    fit_query_means,
     prepare_for_fit,
 )
 from npss.learners.base import Learner, Timer
@@ -87,6 +88,19 @@ class LocallyWeightedLearner(Learner):
                                             self._fit_weights, timer, self.weighting_phase)
         diagnostics = self._weighting_diagnostics(records)
         return policies.mean, policies.covariance, {**diagnostics, **fit_diagnostics(policies)}
+
+    def predict_mean(self, contexts: Array) -> Array:
+        """The policy means at the contexts (Q, D), as ``ask(contexts, rng).means`` (the same
+        numbers), without the covariance work: the local means only (no Sigma_old, CECER or
+        sampling)."""
+        contexts = self._check_contexts(contexts)
+        if self.samples is None:
+            return self._ask_prior(contexts)[0]
+        queries = box_normalise(contexts, self.task.context_low, self.task.context_high)
+        min_ess = self.config.min_ess_q_per_dim * self.task.param_dim
+        with threadpool_limits(int(self.config.fit_threads) or None, user_api="blas"):
+            self._prepare_queries(queries, min_ess)
+            return fit_query_means(self.memory, queries, self.config, min_ess, self._fit_weights)
 
     def state_dict(self) -> dict[str, Any]:
         """The newest-generation marker of the entropy reference."""
