@@ -1,5 +1,6 @@
 """Small numerical building blocks shared by the weighting and fitting steps: the one jittered
-Cholesky factorisation, packed symmetric matrices, and the flushing of negligible weights.
+Cholesky factorisation, packed symmetric matrices, the flushing of negligible weights, and the
+BLAS thread limit of the per-query steps.
 
 Every function is pure (it never modifies its inputs unless it says "in place"), works on float64
 arrays, and is batched over a leading axis where that makes sense.
@@ -7,12 +8,28 @@ arrays, and is batched over a leading axis where that makes sense.
 
 from __future__ import annotations
 
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from threadpoolctl import ThreadpoolController
 
 Array = NDArray[np.float64]
+
+_CONTROLLER: ThreadpoolController | None = None
+
+
+def blas_threads(count: int | None) -> AbstractContextManager:
+    """``threadpool_limits(count, user_api="blas")`` (None or 0: no limit) through one
+    ThreadpoolController built at the first call: ``threadpool_limits`` scans the loaded
+    libraries every time (0.25 ms; measured 0.008 ms with the kept controller), and the per-query
+    steps set a limit ~15 times per iteration. The BLAS libraries (numpy's and scipy's) are loaded
+    when npss is imported, before the first call."""
+    global _CONTROLLER
+    if _CONTROLLER is None:
+        _CONTROLLER = ThreadpoolController()
+    return _CONTROLLER.limit(limits=int(count) if count else None, user_api="blas")
 
 
 @dataclass(frozen=True)

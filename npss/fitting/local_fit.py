@@ -30,7 +30,6 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 from npss.fitting.cecer import BISECTION_STEPS, CecerResult, cecer
 from npss.fitting.regression import (
@@ -41,7 +40,7 @@ from npss.fitting.regression import (
     solve_moments,
     weighted_moments,
 )
-from npss.numerics import jittered_cholesky, pack, unpack
+from npss.numerics import blas_threads, jittered_cholesky, pack, unpack
 from npss.preprocessing import box_normalise, linear_features, standardise_returns
 from npss.samples import Array, Samples
 from npss.weighting.locality import Locality, adaptive_locality
@@ -332,7 +331,7 @@ def fit_local(
 ) -> LocalPolicies:
     """Steps 3-6 of docs/algorithms.md#sec-6.3 for m queries: fit weights (m, n), locality q
     (m, n), box-normalised queries c^* (m, d_c) -> LocalPolicies."""
-    with threadpool_limits(int(config.fit_threads) or None, user_api="blas"):
+    with blas_threads(config.fit_threads):
         return _fit_local(memory, weights, q, queries, config)
 
 
@@ -342,7 +341,7 @@ def fit_local_means(
     """Step 3 of docs/algorithms.md#sec-6.3 alone, the local means mu(c*) (m, D) for fit weights
     (m, n) and box-normalised queries (m, d_c): the held-out evaluation of the policy mean needs
     no covariance. The same arithmetic as the mean of ``fit_local``, so the same numbers."""
-    with threadpool_limits(int(config.fit_threads) or None, user_api="blas"):
+    with blas_threads(config.fit_threads):
         design = memory.design
         offsets = queries - memory.centre
         moments = weighted_moments(design, weights, second=False)

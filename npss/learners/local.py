@@ -21,7 +21,6 @@ from abc import abstractmethod
 from typing import Any, ClassVar
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 from npss.fitting.local_fit import (
     GenerationTracker,
@@ -32,6 +31,7 @@ from npss.fitting.local_fit import (
     prepare_for_fit,
 )
 from npss.learners.base import Learner, Timer
+from npss.numerics import blas_threads
 from npss.preprocessing import box_normalise
 from npss.samples import Array, Samples
 from npss.weighting.locality import Locality
@@ -81,7 +81,7 @@ class LocallyWeightedLearner(Learner):
         # The whole per-query loop on fit_threads BLAS threads (the duals set their own): BLAS
         # calls outside a limit (e.g. the hybrid's u @ log d) ran on 2 threads, whose spinning
         # workers then slowed every following numpy pass (measured: reweight 44 ms, 10 ms on 1).
-        with threadpool_limits(int(self.config.fit_threads) or None, user_api="blas"):
+        with blas_threads(self.config.fit_threads):
             with timer(self.weighting_phase):
                 self._prepare_queries(queries, min_ess)
             policies, records = fit_queries(self.memory, queries, self.config, min_ess,
@@ -98,7 +98,7 @@ class LocallyWeightedLearner(Learner):
             return self._ask_prior(contexts)[0]
         queries = box_normalise(contexts, self.task.context_low, self.task.context_high)
         min_ess = self.config.min_ess_q_per_dim * self.task.param_dim
-        with threadpool_limits(int(self.config.fit_threads) or None, user_api="blas"):
+        with blas_threads(self.config.fit_threads):
             self._prepare_queries(queries, min_ess)
             return fit_query_means(self.memory, queries, self.config, min_ess, self._fit_weights)
 

@@ -23,9 +23,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
-from npss.numerics import EXP_FLOOR, flush_tiny, packed_indices
+from npss.numerics import EXP_FLOOR, blas_threads, flush_tiny, packed_indices
 from npss.preprocessing import RETURN_TRANSFORMS
 from npss.samples import Array
 from npss.weighting.locality import squared_distances
@@ -274,7 +273,7 @@ def solve_local_duals(
     centred, epsilon (Q,) per-query bounds (already capped), q = exp(log q) (Q, n) if the caller
     has it already, start x = [eta, nu] (Q, 1 + d_c) per query (e.g. from ``warm_starts``); without
     it every dual starts at eta = config.eta0, nu = 0."""
-    with threadpool_limits(int(config.dual_threads) or None, user_api="blas"):
+    with blas_threads(config.dual_threads):
         problem = _problem(np.asarray(returns, dtype=np.float64),
                            np.asarray(features, np.float64))
         phi_hat = (np.exp(log_q) if q is None else q) @ problem.z[:, 1:]

@@ -20,9 +20,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
-from npss.numerics import flush_tiny
+from npss.numerics import blas_threads, flush_tiny
 from npss.samples import Array
 
 
@@ -88,7 +87,7 @@ def squared_distances(queries: Array, contexts: Array) -> Array:
     idle and were several times slower while another process ran)."""
     centre = contexts.mean(axis=0)  # centring keeps the expansion's cancellation small
     a, b = queries - centre, contexts - centre
-    with threadpool_limits(1, user_api="blas"):
+    with blas_threads(1):
         distances = a @ b.T
     distances *= -2.0
     distances += np.einsum("ij,ij->i", a, a)[:, None]
