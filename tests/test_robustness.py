@@ -91,3 +91,22 @@ def test_all_equal_returns_are_flagged(name: str) -> None:
     proposals = learner.ask(contexts, rng)
     flags = {**told, **proposals.diagnostics}
     assert flags.get("degenerate_returns") == 1.0, sorted(flags)
+
+
+@settings(max_examples=25, deadline=None)
+@given(old=st.integers(1, 12), new=st.integers(1, 12), keep=st.integers(1, 30))
+def test_append_last_is_append_then_last(old: int, new: int, keep: int) -> None:
+    """The trial's FIFO update copies only the rows it keeps, with the same result."""
+    rng = np.random.default_rng(old * 100 + new)
+
+    def batch(n: int) -> Samples:
+        return Samples(rng.normal(size=(n, 2)), rng.normal(size=(n, 3)),
+                       rng.normal(size=(n, 3, 3)), rng.normal(size=n))
+
+    memory, fresh = batch(old), batch(new)
+    expected, fifo = memory.append(fresh).last(keep), memory.append_last(fresh, keep)
+    for key in ("contexts", "thetas", "covariances", "returns"):
+        np.testing.assert_array_equal(getattr(fifo, key), getattr(expected, key))
+        assert not getattr(fifo, key).flags.writeable
+    with pytest.raises(ValueError, match="n > 0"):
+        memory.append_last(fresh, 0)

@@ -170,8 +170,8 @@ def run_trial(
         t_rollout = time.perf_counter() - t0
         new = Samples(contexts[valid], proposals.thetas[valid], proposals.covariances[valid],
                       episodes.returns[valid])
-        memory = new if memory is None else memory.append(new)
-        memory = memory.last(schedule.keep)
+        memory = new.last(schedule.keep) if memory is None else memory.append_last(
+            new, schedule.keep)
         stats["rollouts"] += int(valid.sum())
         t0 = time.perf_counter()
         evaluated = {}
