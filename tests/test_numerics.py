@@ -7,7 +7,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from npss.numerics import flush_tiny, jittered_cholesky, pack, packed_indices, unpack
+from npss.numerics import (
+    flush_tiny,
+    jittered_cholesky,
+    pack,
+    packed_indices,
+    packed_products,
+    unpack,
+)
 
 
 def _spd(rng, m, d):
@@ -75,6 +82,14 @@ def test_pack_unpack_round_trip(rng):
     np.testing.assert_array_equal(unpack(packed, 4), matrices)
     rows, cols, position = packed_indices(4)
     assert position[rows, cols].tolist() == list(range(10))
+
+
+def test_row_block_packing_equals_the_gathered_upper_triangle(rng):
+    vectors = rng.normal(size=(7, 31))
+    rows, cols, _ = packed_indices(31)
+    np.testing.assert_array_equal(packed_products(vectors), vectors[:, rows] * vectors[:, cols])
+    matrices = rng.normal(size=(5, 6, 6))
+    np.testing.assert_array_equal(pack(matrices), matrices[:, *packed_indices(6)[:2]])
 
 
 def test_flush_tiny_zeroes_subnormals_in_place():

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from npss.numerics import packed_indices, unpack
+from npss.numerics import packed_products, unpack
 from npss.samples import Array
 
 #: Default (not from the paper), docs/algorithms.md#sec-10 "S PSD check": relative tolerance on
@@ -89,12 +89,11 @@ def prepare_design(inputs: Array, targets: Array) -> Design:
     mean = targets.mean(axis=0)
     centred = targets - mean
     augmented = np.concatenate([centred, np.ones((n, 1))], axis=1)
-    rows, cols, _ = packed_indices(augmented.shape[1])
     features = np.concatenate(
         [
             (inputs[:, :, None] * inputs[:, None, :]).reshape(n, k * k),
             (inputs[:, :, None] * augmented[:, None, :]).reshape(n, -1),
-            np.take(augmented, rows, axis=1) * np.take(augmented, cols, axis=1),
+            packed_products(augmented),
         ],
         axis=1,
     )
