@@ -96,6 +96,8 @@ class LocallyWeightedLearner(Learner):
         contexts = self._check_contexts(contexts)
         if self.samples is None:
             return self._ask_prior(contexts)[0]
+        if contexts.shape[0] == 0:
+            raise ValueError(f"{self.name} learner: predict_mean needs at least one context")
         queries = box_normalise(contexts, self.task.context_low, self.task.context_high)
         min_ess = self.config.min_ess_q_per_dim * self.task.param_dim
         with blas_threads(self.config.fit_threads):

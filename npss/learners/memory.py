@@ -15,7 +15,9 @@ or fitting happens there); ``ask`` times the weighting step (locality, local dua
 step (local linear Gaussian, CECER); ``Learner.ask`` samples theta* ~ N(mu, Sigma*) outside both.
 The paper leaves open the kernel, the features of the local dual and all values: the kernel is a
 Gaussian on box-normalised contexts with an adaptive bandwidth (``LocalityConfig``), the local dual
-uses linear features phi = c^ - c-bar (``LocalDualConfig``).
+uses linear features phi = c^ - c-bar (``LocalDualConfig``). Before its chunks, an ``ask`` solves
+the duals of every ``dual_seed_stride``-th query from a cold start; every dual then starts from
+the solution of its nearest seed (docs/algorithms.md#sec-6.3).
 """
 
 from __future__ import annotations
