@@ -7,10 +7,14 @@
    task for a few iterations): ``tell`` + ``ask`` per learner (medians of repeats, selection-free
    iterations), the held-out selection separately (``GlobalWeighting.select``, amortised over
    ``cv_every`` iterations), and the floor estimate from the FLOP and exp counts of
-   docs/algorithms.md#sec-8.1 at the measured rates.
+   docs/algorithms.md#sec-8.1 at the measured rates; for the memory learner also with cold duals
+   (``dual_seed_stride=0``, no warm starts) and the speed-up of the warm starts.
 3. The dense-vs-truncated locality: the fraction of (query, sample) entries a truncation of the
    locality (or of the memory learner's fit weights) at T nats below the row maximum would keep,
-   the mass it would drop, and the speed-up bound 1 / kept fraction of a truncated layout.
+   the mass it would drop, how many samples per query carry all but 1e-3 / 1e-6 of the mass, and
+   the measured time of one local-dual evaluation in a gathered (Q, K) layout (K = the widest
+   kept row, or a fixed k of nearest neighbours) against the dense (Q, n) one: the dense-vs-sparse
+   speed-up that a truncated layout would give in numpy.
 4. ``tell`` + ``ask`` at n = 3000, 10000, 30000 (initial hole memories, Q = 600) and the fitted
    exponent of t ~ n^a.
 
@@ -25,13 +29,17 @@ import time
 
 import numpy as np
 from threadpoolctl import threadpool_limits
+from timing import timed  # benchmarks/timing.py, beside this script
 
 import npss
 from npss.experiment.config import RunConfig, Schedule
 from npss.experiment.trial import run_trial
 from npss.fitting.local_fit import prepare_memory
+from npss.learners.memory import local_weights
+from npss.numerics import EXP_FLOOR, blas_threads, flush_tiny
 from npss.preprocessing import box_normalise, standardise_returns
 from npss.samples import Samples
+from npss.weighting.local_duals import _evaluate, _problem
 from npss.weighting.locality import adaptive_locality
 
 LEARNER_NAMES = ("memory", "hybrid", "creps", "eager")
@@ -68,11 +76,11 @@ def hole_memory(n: int, iterations: int) -> Samples:
     return Samples(**state)
 
 
-def time_learner(name: str, task, memory: Samples, repeats: int) -> dict[str, float]:
+def time_learner(name: str, task, memory: Samples, repeats: int, **options) -> dict[str, float]:
     """Median tell, ask and tell + ask of ``repeats`` selection-free iterations (one untimed
     warm-up tell runs the hybrid's and eager's first held-out selection), and per-query
-    diagnostics of the last ask."""
-    learner = npss.make_learner(name, task)
+    diagnostics of the last ask; ``options`` override the learner's config."""
+    learner = npss.make_learner(name, task, **options)
     contexts = task.sample_contexts(Q, np.random.default_rng(1))
     learner.tell(memory)
     tells, asks = [], []
@@ -124,20 +132,21 @@ def floor(name: str, n: int, dim: int, diagnostics: dict[str, float], flops: flo
     return count_flop / flops + count_exp / exps, f"{count_flop:.2g} FLOP + {count_exp:.2g} exp"
 
 
-def truncation_table(task, memory: Samples, truncations=(10.0, 20.0, 30.0)) -> list[str]:
+def truncation_table(task, memory: Samples, truncations=(5.0, 10.0, 20.0, 30.0),
+                     neighbours=(500, 1000), repeats: int = 7) -> list[str]:
     """Kept fraction and dropped relative mass of q and of the memory learner's weights p when
-    entries below max - T (log domain, per query) are dropped."""
+    entries below max - T (log domain, per query) are dropped; the samples per query that carry
+    all but 1e-3 / 1e-6 of the mass; and one local-dual evaluation (at the solution) in a gathered
+    (Q, K) layout against the dense one, for K = the widest row kept at T and for fixed k."""
     learner = npss.make_learner("memory", task)
     arrays = prepare_memory(memory, task.context_low, task.context_high)
     queries = box_normalise(task.sample_contexts(Q, np.random.default_rng(2)), task.context_low,
                             task.context_high)
-    from npss.learners.memory import local_weights
-
     locality = adaptive_locality(queries, arrays.contexts,
                                  learner.config, learner.config.min_ess_q_per_dim * task.param_dim)
-    p = local_weights(arrays, locality, learner.config).weights
+    dual = local_weights(arrays, locality, learner.config)
     lines = []
-    for name, weights in (("q", locality.q), ("p", p)):
+    for name, weights in (("q", locality.q), ("p", dual.weights)):
         logs = np.log(np.maximum(weights, 1e-320))
         for t in truncations:
             keep = logs >= logs.max(axis=1, keepdims=True) - t
@@ -145,7 +154,53 @@ def truncation_table(task, memory: Samples, truncations=(10.0, 20.0, 30.0)) -> l
             lines.append(f"  {name} T = {t:4.0f} nats: kept {keep.mean():6.1%} (max row "
                          f"{keep.mean(axis=1).max():6.1%}), dropped mass <= {dropped.max():.1e}, "
                          f"speed-up bound {1 / keep.mean():4.2f}x")
+        mass = np.cumsum(-np.sort(-weights, axis=1), axis=1)
+        for tol in (1e-3, 1e-6):
+            needed = (mass < 1.0 - tol).sum(axis=1) + 1
+            lines.append(f"  {name}: all but {tol:.0e} of the mass in {np.median(needed):5.0f} "
+                         f"samples per query (median; max {needed.max()}) of {mass.shape[1]}")
+    problem = _problem(arrays.returns, arrays.features)
+    phi_hat = locality.q @ problem.z[:, 1:]
+    x = np.concatenate([dual.eta[:, None], dual.nu], axis=1)
+    with blas_threads(learner.config.dual_threads):
+        dense, _ = timed(lambda: _evaluate(x, locality.log_q, problem, phi_hat, dual.epsilon),
+                         repeats)
+        widths = [(f"T = {t:2.0f} (widest row)", int((locality.log_q >= locality.log_q.max(
+            axis=1, keepdims=True) - t).sum(axis=1).max())) for t in truncations[:2]]
+        widths += [(f"k = {k} neighbours", k) for k in neighbours]
+        lines.append(f"  one local-dual evaluation, dense (Q, n) = ({Q}, {len(memory)}): "
+                     f"{dense * 1e3:.1f} ms")
+        ordered = -np.sort(-locality.q, axis=1)
+        for label, width in widths:
+            seconds = gathered_evaluation(locality.log_q, problem, x, width, repeats)
+            dropped = 1.0 - ordered[:, :width].sum(axis=1)
+            lines.append(f"  gathered (Q, K) layout, {label}, K = {width}: {seconds * 1e3:.1f} ms,"
+                         f" dense-vs-sparse speed-up {dense / seconds:4.2f}x; dropped q mass "
+                         f"median {np.median(dropped):.1e}, max {dropped.max():.1e}")
     return lines
+
+
+def gathered_evaluation(log_q, problem, x, width: int, repeats: int) -> float:
+    """Median seconds of the dense evaluation's work (the exponent GEMM, max, exp, row sums and
+    the moments of [z, z z^T]) in a gathered layout: every query's ``width`` largest locality
+    entries, their log q (Q, K) and the per-sample rows z (Q, K, k) and moment columns (Q, K, 14)
+    gathered once (untimed), the products batched with np.matmul."""
+    index = np.argpartition(-log_q, width - 1, axis=1)[:, :width]
+    gathered_log_q = np.take_along_axis(log_q, index, axis=1)
+    z, z_moments = problem.z[index], problem.z_moments[index]
+    direction = np.concatenate([np.ones((x.shape[0], 1)), -x[:, 1:]], axis=1) / x[:, :1]
+
+    def run() -> None:
+        ell = np.matmul(z, direction[:, :, None])[..., 0]
+        ell += gathered_log_q
+        ell -= ell.max(axis=1, keepdims=True)
+        np.maximum(ell, EXP_FLOOR, out=ell)
+        np.exp(ell, out=ell)
+        flush_tiny(ell)
+        total = ell.sum(axis=1)
+        np.matmul(ell[:, None, :], z_moments)[:, 0, :] / total[:, None]
+
+    return timed(run, repeats)[0]
 
 
 def main() -> None:
@@ -163,6 +218,7 @@ def main() -> None:
           f"iterations; Q = {Q}, D = {task.param_dim}, d_c = {memory.contexts.shape[1]}")
     print(f"{'learner':8s} {'tell':>7s} {'ask':>7s} {'select':>7s} {'sel/it':>7s} "
           f"{'iter':>7s} {'floor':>7s} {'x floor':>7s}  counts")
+    cold = time_learner("memory", task, memory, repeats, dual_seed_stride=0)
     for name in LEARNER_NAMES:
         result = time_learner(name, task, memory, repeats)
         selection = per_iteration = 0.0
@@ -176,7 +232,13 @@ def main() -> None:
               f"{per_iteration:7.3f} {total:7.3f} {seconds:7.3f} {total / seconds:7.1f}  {counts}"
               + (f"  (selection {per_iteration / total:.0%} of the iteration)"
                  if selection else ""))
-    print("truncated locality (dense layout kept; what a truncated one could gain):")
+        if name == "memory":
+            print(f"{'  cold':8s} {cold['tell']:7.3f} {cold['ask']:7.3f} {'':7s} {'':7s} "
+                  f"{cold['total']:7.3f}  duals without warm starts (dual_seed_stride=0): "
+                  f"{cold['dual_iters_mean']:.1f} Newton iterations instead of "
+                  f"{result['dual_iters_mean']:.1f}; warm-start speed-up "
+                  f"{cold['total'] / result['total']:.2f}x")
+    print("truncated locality (the dense layout is kept; what a truncated one would gain):")
     for line in truncation_table(task, memory):
         print(line)
     if args.quick:
