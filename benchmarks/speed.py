@@ -39,7 +39,7 @@ from npss.learners.memory import local_weights
 from npss.numerics import EXP_FLOOR, blas_threads, flush_tiny
 from npss.preprocessing import box_normalise, standardise_returns
 from npss.samples import Samples
-from npss.weighting.local_duals import _evaluate, _problem
+from npss.weighting.local_duals import GaussianLocality, _evaluate, _problem
 from npss.weighting.locality import adaptive_locality
 
 LEARNER_NAMES = ("memory", "hybrid", "creps", "eager")
@@ -159,17 +159,18 @@ def truncation_table(task, memory: Samples, truncations=(5.0, 10.0, 20.0, 30.0),
             needed = (mass < 1.0 - tol).sum(axis=1) + 1
             lines.append(f"  {name}: all but {tol:.0e} of the mass in {np.median(needed):5.0f} "
                          f"samples per query (median; max {needed.max()}) of {mass.shape[1]}")
-    problem = _problem(arrays.returns, arrays.features)
+    kernel = GaussianLocality(locality.queries - arrays.centre, locality.bandwidth,
+                              locality.log_normaliser)
+    problem = _problem(arrays.returns, arrays.features, locality.log_q, kernel)
     phi_hat = locality.q @ problem.z[:, 1:]
     x = np.concatenate([dual.eta[:, None], dual.nu], axis=1)
     with blas_threads(learner.config.dual_threads):
-        dense, _ = timed(lambda: _evaluate(x, locality.log_q, problem, phi_hat, dual.epsilon),
-                         repeats)
+        dense, _ = timed(lambda: _evaluate(x, None, problem, phi_hat, dual.epsilon), repeats)
         widths = [(f"T = {t:2.0f} (widest row)", int((locality.log_q >= locality.log_q.max(
             axis=1, keepdims=True) - t).sum(axis=1).max())) for t in truncations[:2]]
         widths += [(f"k = {k} neighbours", k) for k in neighbours]
-        lines.append(f"  one local-dual evaluation, dense (Q, n) = ({Q}, {len(memory)}): "
-                     f"{dense * 1e3:.1f} ms")
+        lines.append(f"  one local-dual evaluation, dense (Q, n) = ({Q}, {len(memory)}), log q in "
+                     f"closed form: {dense * 1e3:.1f} ms")
         ordered = -np.sort(-locality.q, axis=1)
         for label, width in widths:
             seconds = gathered_evaluation(locality.log_q, problem, x, width, repeats)

@@ -17,6 +17,7 @@ from scipy.special import logsumexp
 import npss
 from npss.preprocessing import linear_features, standardise_returns
 from npss.weighting.local_duals import (
+    GaussianLocality,
     LocalDualConfig,
     capped_epsilon,
     seed_rows,
@@ -125,6 +126,39 @@ def test_warm_starts_from_the_nearest_seed_match_cold_starts() -> None:
     # seeds that did not converge are never used; none usable: cold starts
     stuck = dataclasses.replace(seeded, converged=np.zeros(seeds.size, dtype=bool))
     assert warm_starts(queries, queries[seeds], stuck) is None
+
+
+def test_closed_form_gaussian_locality_gives_the_same_duals() -> None:
+    """log q in closed form (the kernel's row coefficients in the exponent GEMM) instead of the
+    (Q, n) array: the same duals to the Newton tolerance, including widened bandwidths
+    (docs/algorithms.md#sec-8.2)."""
+    rng = np.random.default_rng(7)
+    contexts = rng.uniform(size=(800, 3))
+    returns, _ = standardise_returns(np.cos(4 * contexts[:, 1]) + 0.3 * rng.normal(size=800))
+    queries = np.r_[rng.uniform(size=(30, 3)), [[0.0, 0.0, 0.0], [1.0, 1.0, 0.0]]]
+    locality = adaptive_locality(queries, contexts, LocalityConfig(), 120)
+    assert locality.widenings.max() > 0
+    np.testing.assert_allclose(
+        locality.log_normaliser,
+        logsumexp(-0.5 * cdist_squared(queries, contexts) / locality.bandwidth[:, None] ** 2,
+                  axis=1), rtol=1e-12)
+    eps = capped_epsilon(1.0, locality.ess)
+    phi = linear_features(contexts)
+    kernel = GaussianLocality(queries - contexts.mean(axis=0), locality.bandwidth,
+                              locality.log_normaliser)
+    plain = solve_local_duals(locality.log_q, returns, phi, eps, LocalDualConfig(), q=locality.q)
+    closed = solve_local_duals(locality.log_q, returns, phi, eps, LocalDualConfig(), q=locality.q,
+                               kernel=kernel)
+    assert plain.converged.all() and closed.converged.all()
+    np.testing.assert_allclose(closed.eta, plain.eta, rtol=1e-5)
+    np.testing.assert_allclose(closed.weights, plain.weights, rtol=1e-5, atol=1e-12)
+    np.testing.assert_allclose(closed.kl, plain.kl, atol=1e-7)
+    np.testing.assert_allclose(closed.kl, eps, atol=1e-7)
+    np.testing.assert_allclose(closed.ess, plain.ess, rtol=1e-6)
+
+
+def cdist_squared(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return ((a[:, None, :] - b[None, :, :]) ** 2).sum(axis=2)
 
 
 def test_epsilon_cap() -> None:

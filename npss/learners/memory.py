@@ -35,6 +35,7 @@ from npss.fitting.local_fit import (
 from npss.learners.local import LocallyWeightedLearner
 from npss.samples import Array
 from npss.weighting.local_duals import (
+    GaussianLocality,
     LocalDualConfig,
     LocalDualSolution,
     capped_epsilon,
@@ -74,8 +75,12 @@ def local_weights(
         return reference_solution(
             locality.q, locality.ess, epsilon, config.eta_max, memory.features.shape[1]
         )
+    kernel = None
+    if locality.queries is not None and locality.log_normaliser is not None:
+        kernel = GaussianLocality(locality.queries - memory.centre, locality.bandwidth,
+                                  locality.log_normaliser)
     return solve_local_duals(locality.log_q, memory.returns, memory.features, epsilon, config,
-                             q=locality.q, start=start)
+                             q=locality.q, start=start, kernel=kernel)
 
 
 @dataclass(frozen=True)

@@ -142,27 +142,69 @@ def capped_epsilon(epsilon: float, ess_q: Array) -> Array:
 
 
 @dataclass(frozen=True)
+class GaussianLocality:
+    """The locality of Q queries in closed form, log q_ji = -||phi_i - o_j||^2 / (2 h_j^2) - log Z_j
+    with the offsets o_j = c^*_j - c-bar (Q, d_c) in the coordinates of the features phi, the
+    bandwidths h (Q,) and the log normalisers log Z (Q,) (``Locality.log_normaliser``). The duals
+    then form delta / eta + log q in the one exponent GEMM (k + 1 deep) and never read or gather
+    a (Q, n) log q (docs/algorithms.md#sec-8.2)."""
+
+    offsets: Array
+    bandwidth: Array
+    log_normaliser: Array
+
+
+@dataclass(frozen=True)
 class _Problem:
-    """The data of the duals: z = [R~, phi] (n, k) and its moment columns [z, packed z z^T]."""
+    """The data of the duals: z = [R~, phi] (n, k), its moment columns [z, packed z z^T], and log q:
+    an explicit (Q, n) array, or the Gaussian kernel as row coefficients (Q, k) of the basis
+    [R~, phi, ||phi||^2] (n, k + 1) and a row constant (Q,)."""
 
     z: Array
     z_moments: Array
+    log_q: Array | None
+    basis: Array | None = None
+    kernel: Array | None = None
+    shift: Array | None = None
+
+    def exponents(self, rows: np.ndarray | None, scaled: Array) -> tuple[Array, Array | None]:
+        """delta / eta + log q - c (m, n) for ``rows`` (None: all) and the row constants c (m,)
+        (None: 0), from scaled = [1, -nu] / eta (m, k)."""
+        if self.kernel is None:
+            ell = scaled @ self.z.T  # delta / eta (m, n) in one GEMM
+            ell += self.log_q if rows is None else self.log_q[rows]
+            return ell, None
+        kernel = self.kernel if rows is None else self.kernel[rows]
+        coefficients = np.concatenate([scaled, kernel[:, -1:]], axis=1)
+        coefficients[:, 1:-1] += kernel[:, :-1]
+        return coefficients @ self.basis.T, self.shift if rows is None else self.shift[rows]
 
 
-def _problem(returns: Array, features: Array) -> _Problem:
+def _problem(
+    returns: Array, features: Array, log_q: Array | None, kernel: GaussianLocality | None = None
+) -> _Problem:
     z = np.concatenate([returns[:, None], features], axis=1)
     rows, cols, _ = packed_indices(z.shape[1])
-    return _Problem(z, np.concatenate([z, z[:, rows] * z[:, cols]], axis=1))
+    z_moments = np.concatenate([z, z[:, rows] * z[:, cols]], axis=1)
+    if kernel is None:
+        return _Problem(z, z_moments, log_q)
+    inverse = 1.0 / np.asarray(kernel.bandwidth, dtype=np.float64) ** 2
+    offsets = np.asarray(kernel.offsets, dtype=np.float64)
+    coefficients = np.concatenate([offsets * inverse[:, None], -0.5 * inverse[:, None]], axis=1)
+    shift = -0.5 * inverse * np.einsum("ij,ij->i", offsets, offsets) - kernel.log_normaliser
+    basis = np.concatenate([z, np.einsum("ij,ij->i", features, features)[:, None]], axis=1)
+    return _Problem(z, z_moments, None, basis, coefficients, shift)
 
 
-def _evaluate(x: Array, log_q: Array, problem: _Problem, phi_hat: Array, eps: Array) -> tuple:
+def _evaluate(
+    x: Array, rows: np.ndarray | None, problem: _Problem, phi_hat: Array, eps: Array
+) -> tuple:
     """Dual value (m,), gradient (m, k), Hessian (m, k, k), unnormalised weights
     q exp(delta / eta - peak) (m, n), their row sums (m,) and KL (m,) at x = [eta, nu] (m, k)
-    for the rows of log q (m, n); k = 1 + d_c."""
+    for the ``rows`` of the problem (None: all; phi_hat and eps are those rows'); k = 1 + d_c."""
     eta, nu = x[:, 0], x[:, 1:]
     direction = np.concatenate([np.ones((x.shape[0], 1)), -nu], axis=1)  # delta = direction . z
-    ell = (direction / eta[:, None]) @ problem.z.T  # delta / eta (m, n) in one GEMM
-    ell += log_q
+    ell, shift = problem.exponents(rows, direction / eta[:, None])
     peak = ell.max(axis=1)
     ell -= peak[:, None]
     np.maximum(ell, EXP_FLOOR, out=ell)  # underflowing exps are slow; they are flushed anyway
@@ -170,6 +212,8 @@ def _evaluate(x: Array, log_q: Array, problem: _Problem, phi_hat: Array, eps: Ar
     flush_tiny(ell)  # every row keeps its maximum, 1; subnormals would slow the GEMMs down
     total = ell.sum(axis=1)
     log_partition = peak + np.log(total)  # log sum_i q_i exp(delta_i / eta)
+    if shift is not None:
+        log_partition += shift
     moments = (ell @ problem.z_moments) / total[:, None]  # E_p of [z, z z^T]
     k = x.shape[1]
     mean_z = moments[:, :k]
@@ -236,8 +280,8 @@ class _Iterates:
 
 
 def _armijo(
-    it: _Iterates, rows: np.ndarray, step: Array, log_q: Array, problem: _Problem,
-    phi_hat: Array, epsilon: Array, config: LocalDualConfig,
+    it: _Iterates, rows: np.ndarray, step: Array, problem: _Problem, phi_hat: Array,
+    epsilon: Array, config: LocalDualConfig,
 ) -> np.ndarray:
     """Backtracking from the longest admissible step along ``step`` (m, k) for ``rows``,
     evaluating only the still-pending rows; returns the rows that found no acceptable step."""
@@ -248,8 +292,8 @@ def _armijo(
         r = rows[pending]
         trial = it.x[r] + alpha[pending, None] * step[pending]
         # all rows pending (the first trial of the first steps): no (m, n) gather of log q
-        rows_log_q = log_q if r.size == log_q.shape[0] else log_q[r]
-        evaluation = _evaluate(trial, rows_log_q, problem, phi_hat[r], epsilon[r])
+        evaluation = _evaluate(trial, None if r.size == it.x.shape[0] else r, problem,
+                               phi_hat[r], epsilon[r])
         decrease = it.value[r] + config.armijo * alpha[pending] * slope[pending]
         ok = np.isfinite(evaluation[0]) & (evaluation[0] <= decrease)
         it.accept(r, trial, evaluation, ok)
@@ -268,21 +312,24 @@ def solve_local_duals(
     config: LocalDualConfig,
     q: Array | None = None,
     start: Array | None = None,
+    kernel: GaussianLocality | None = None,
 ) -> LocalDualSolution:
     """Solve the Q local duals. log_q (Q, n) row-normalised, returns R~ (n,), features phi (n, d_c)
     centred, epsilon (Q,) per-query bounds (already capped), q = exp(log q) (Q, n) if the caller
     has it already, start x = [eta, nu] (Q, 1 + d_c) per query (e.g. from ``warm_starts``); without
-    it every dual starts at eta = config.eta0, nu = 0."""
+    it every dual starts at eta = config.eta0, nu = 0. ``kernel``: log q in closed form (the
+    Gaussian locality of the same queries), used in place of log_q inside the Newton method
+    (the same duals up to rounding, without the (Q, n) reads and gathers of log q)."""
     with blas_threads(config.dual_threads):
         problem = _problem(np.asarray(returns, dtype=np.float64),
-                           np.asarray(features, np.float64))
+                           np.asarray(features, np.float64), log_q, kernel)
         phi_hat = (np.exp(log_q) if q is None else q) @ problem.z[:, 1:]
         if start is None:
             x = np.zeros((log_q.shape[0], problem.z.shape[1]))
             x[:, 0] = config.eta0
         else:
             x = np.array(start, dtype=np.float64)
-        return _solve(log_q, problem, phi_hat, epsilon, config, x)
+        return _solve(problem, phi_hat, epsilon, config, x)
 
 
 def seed_rows(count: int, stride: int) -> np.ndarray:
@@ -304,21 +351,20 @@ def warm_starts(queries: Array, seeds: Array, solution: LocalDualSolution) -> Ar
 
 
 def _solve(
-    log_q: Array, problem: _Problem, phi_hat: Array, epsilon: Array, config: LocalDualConfig,
-    x: Array,
+    problem: _Problem, phi_hat: Array, epsilon: Array, config: LocalDualConfig, x: Array
 ) -> LocalDualSolution:
-    """The damped Newton method for the rows of log q from x = [eta, nu] (m, k)."""
+    """The damped Newton method for every row of the problem from x = [eta, nu] (m, k)."""
     epsilon = np.asarray(epsilon, dtype=np.float64)
-    it = _Iterates(x, *_evaluate(x, log_q, problem, phi_hat, epsilon))
-    iterations = np.zeros(log_q.shape[0], dtype=np.int64)
-    stalled = np.zeros(log_q.shape[0], dtype=bool)
+    it = _Iterates(x, *_evaluate(x, None, problem, phi_hat, epsilon))
+    iterations = np.zeros(x.shape[0], dtype=np.int64)
+    stalled = np.zeros(x.shape[0], dtype=bool)
     for _ in range(int(config.newton_max_iter)):
         rows = np.flatnonzero((np.linalg.norm(it.grad, axis=1) >= config.newton_tol) & ~stalled)
         if rows.size == 0:
             break
         iterations[rows] += 1
         step = _newton_direction(it.grad[rows], it.hess[rows])
-        stalled[_armijo(it, rows, step, log_q, problem, phi_hat, epsilon, config)] = True
+        stalled[_armijo(it, rows, step, problem, phi_hat, epsilon, config)] = True
     grad_norm = np.linalg.norm(it.grad, axis=1)
     eta = it.x[:, 0]
     weights = it.weights

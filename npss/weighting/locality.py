@@ -69,8 +69,9 @@ class LocalityConfig:
 @dataclass(frozen=True)
 class Locality:
     """Locality of Q queries over n samples: log q (Q, n) row-normalised, q = exp(log q) (Q, n),
-    ESS_q (Q,), the bandwidth h used per query (Q,), how often it was widened (Q,) int, and the
-    box-normalised queries c^* (Q, d_c) (None if not recorded)."""
+    ESS_q (Q,), the bandwidth h used per query (Q,), how often it was widened (Q,) int, the
+    box-normalised queries c^* (Q, d_c) and the log normalisers log Z_j = logsumexp_i log w_ji
+    (Q,) (both None if not recorded)."""
 
     log_q: Array
     q: Array
@@ -78,6 +79,7 @@ class Locality:
     bandwidth: Array
     widenings: np.ndarray
     queries: Array | None = None
+    log_normaliser: Array | None = None
 
 
 def squared_distances(queries: Array, contexts: Array) -> Array:
@@ -95,23 +97,27 @@ def squared_distances(queries: Array, contexts: Array) -> Array:
     return np.maximum(distances, 0.0, out=distances)
 
 
-def _normalise_in_place(log_w: Array) -> tuple[Array, Array, Array]:
-    """normalise_log_weights, overwriting the caller's own temporary log_w with log q."""
-    log_w -= log_w.max(axis=1, keepdims=True)
+def _normalise_in_place(log_w: Array) -> tuple[Array, Array, Array, Array]:
+    """normalise_log_weights, overwriting the caller's own temporary log_w with log q; also the
+    log normalisers logsumexp_i log w_i (m,)."""
+    peak = log_w.max(axis=1, keepdims=True)
+    log_w -= peak
     q = np.exp(log_w)
     total = q.sum(axis=1, keepdims=True)
     q /= total
-    log_w -= np.log(total)
-    return log_w, q, 1.0 / np.einsum("ij,ij->i", q, q)
+    log_total = np.log(total)
+    log_w -= log_total
+    return log_w, q, 1.0 / np.einsum("ij,ij->i", q, q), (peak + log_total)[:, 0]
 
 
 def normalise_log_weights(log_w: Array) -> tuple[Array, Array, Array]:
     """Row-normalise log weights (Q, n) in the log domain: (log q, q, ESS_q = 1/sum q^2)."""
-    return _normalise_in_place(np.array(log_w, dtype=np.float64))
+    return _normalise_in_place(np.array(log_w, dtype=np.float64))[:3]
 
 
-def _gaussian(distances: Array, bandwidth: Array) -> tuple[Array, Array, Array]:
-    """Normalised Gaussian locality for squared distances (m, n) and bandwidths (m,)."""
+def _gaussian(distances: Array, bandwidth: Array) -> tuple[Array, Array, Array, Array]:
+    """Normalised Gaussian locality for squared distances (m, n) and bandwidths (m,), and its log
+    normalisers (m,)."""
     return _normalise_in_place(distances * (-0.5 / bandwidth[:, None] ** 2))
 
 
@@ -124,7 +130,7 @@ def adaptive_locality(
     distances = squared_distances(queries, contexts)
     bandwidth = np.full(queries.shape[0], float(config.bandwidth))
     widenings = np.zeros(queries.shape[0], dtype=np.int64)
-    log_q, q, ess = _gaussian(distances, bandwidth)
+    log_q, q, ess, log_normaliser = _gaussian(distances, bandwidth)
     steps = int(config.bandwidth_max_widenings) if config.adapt_bandwidth else 0
     for _ in range(steps):  # at most a handful of passes, each over the failing rows only
         rows = np.flatnonzero((ess < min_ess) & (bandwidth < config.bandwidth_max))
@@ -133,8 +139,10 @@ def adaptive_locality(
         bandwidth[rows] = np.minimum(bandwidth[rows] * config.bandwidth_growth,
                                      config.bandwidth_max)
         widenings[rows] += 1
-        log_q[rows], q[rows], ess[rows] = _gaussian(distances[rows], bandwidth[rows])
-    return Locality(log_q, q, ess, bandwidth, widenings, np.asarray(queries, dtype=np.float64))
+        log_q[rows], q[rows], ess[rows], log_normaliser[rows] = _gaussian(distances[rows],
+                                                                          bandwidth[rows])
+    return Locality(log_q, q, ess, bandwidth, widenings, np.asarray(queries, dtype=np.float64),
+                    log_normaliser)
 
 
 #: Default (not from the paper): rows of q * d summing below this are redone in the log domain.
@@ -156,7 +164,7 @@ def reweight(locality: Locality, log_d: Array) -> tuple[Array, Array, Array]:
         kl = u @ log_d - np.log(total)
     low = np.flatnonzero(~(total > UNDERFLOW))
     if low.size:
-        log_u, u[low], _ = _normalise_in_place(locality.log_q[low] + log_d)
+        log_u, u[low], _, _ = _normalise_in_place(locality.log_q[low] + log_d)
         kl[low] = np.einsum("ij,ij->i", u[low], log_u - locality.log_q[low])
     flush_tiny(u)
     return u, np.maximum(kl, 0.0), 1.0 / np.einsum("ij,ij->i", u, u)
