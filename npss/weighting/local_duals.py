@@ -48,10 +48,10 @@ class LocalDualConfig:
     ``dual_seed_stride``-th query of the ask (a seed) is solved first from eta0, nu = 0; every
     query then starts from the solution (eta, nu) of the nearest converged seed in c^. 0 or 1:
     every query starts from eta0, nu = 0. Default (not from the paper), measured on a hole memory
-    (n = 3000, Q = 600, iteration 30): 8.8 mean (max 12) Newton iterations cold; warm-started 3.4
+    (n = 3000, Q = 600, iteration 30): 8.8 mean (max 14) Newton iterations cold; warm-started 3.4
     (max 7) at stride 8, 2.8 (max 9) at 4, 3.8 (max 15) at 16, plus the seeds' 8.8; the 600 duals
-    took 0.19 s instead of 0.31 s (medians of 7, 2 busy cores); eta agrees to 2e-7 (relative),
-    the weights to 2e-8."""
+    took 0.10-0.12 s instead of 0.15-0.20 s (3 interleaved pairs of medians of 7, 2 busy cores);
+    eta agrees to 2e-7 (relative), the weights to 2e-8."""
     eta_min: float = 1e-6
     """Lower bound of eta. Default (not from the paper): reaching it signals collapse."""
     eta_max: float = 1e6
