@@ -1,5 +1,6 @@
 """Small numerical building blocks shared by the weighting and fitting steps: the one jittered
-Cholesky factorisation, packed symmetric matrices, and the flushing of negligible weights.
+Cholesky factorisation, packed symmetric matrices, the flushing of negligible weights, and the
+BLAS thread limit of the per-query steps.
 
 Every function is pure (it never modifies its inputs unless it says "in place"), works on float64
 arrays, and is batched over a leading axis where that makes sense.
@@ -7,12 +8,28 @@ arrays, and is batched over a leading axis where that makes sense.
 
 from __future__ import annotations
 
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from threadpoolctl import ThreadpoolController
 
 Array = NDArray[np.float64]
+
+_CONTROLLER: ThreadpoolController | None = None
+
+
+def blas_threads(count: int | None) -> AbstractContextManager:
+    """``threadpool_limits(count, user_api="blas")`` (None or 0: no limit) through one
+    ThreadpoolController built at the first call: ``threadpool_limits`` scans the loaded
+    libraries every time (0.25 ms; measured 0.008 ms with the kept controller), and the per-query
+    steps set a limit ~15 times per iteration. The BLAS libraries (numpy's and scipy's) are loaded
+    when npss is imported, before the first call."""
+    global _CONTROLLER
+    if _CONTROLLER is None:
+        _CONTROLLER = ThreadpoolController()
+    return _CONTROLLER.limit(limits=int(count) if count else None, user_api="blas")
 
 
 @dataclass(frozen=True)
@@ -95,10 +112,29 @@ def packed_indices(dim: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def pack(matrices: Array) -> Array:
-    """Upper triangles of symmetric matrices (m, d, d) -> (m, d (d + 1) / 2)."""
+    """Upper triangles of symmetric matrices (m, d, d) -> (m, d (d + 1) / 2), row block by row
+    block (the order of ``packed_indices``): 1.7 ms instead of 4.7 ms for np.take at m = 3000,
+    d = 30 (measured), the same numbers."""
     m, d, _ = matrices.shape
-    rows, cols, _ = packed_indices(d)
-    return np.take(matrices.reshape(m, d * d), rows * d + cols, axis=1)  # take: ~5x faster here
+    packed = np.empty((m, d * (d + 1) // 2), dtype=np.result_type(matrices, np.float64))
+    start = 0
+    for i in range(d):
+        packed[:, start:start + d - i] = matrices[:, i, i:]
+        start += d - i
+    return packed
+
+
+def packed_products(vectors: Array) -> Array:
+    """Packed outer products v v^T of the rows of ``vectors`` (m, d) -> (m, d (d + 1) / 2) in the
+    order of ``packed_indices``, one row block at a time (3.6 ms instead of 11 ms for two np.take
+    gathers and a product at m = 3000, d = 31; measured, the same numbers)."""
+    m, d = vectors.shape
+    packed = np.empty((m, d * (d + 1) // 2))
+    start = 0
+    for i in range(d):
+        np.multiply(vectors[:, i:i + 1], vectors[:, i:], out=packed[:, start:start + d - i])
+        start += d - i
+    return packed
 
 
 def unpack(packed: Array, dim: int) -> Array:
@@ -114,7 +150,15 @@ def unpack(packed: Array, dim: int) -> Array:
 TINY_WEIGHT = 1e-300
 
 
+#: Exponents are clamped at this before np.exp where the result is flushed anyway: exp(-700) ~
+#: 1e-304 lies below TINY_WEIGHT, so the flushed weights are the same, and np.exp is 10-20x
+#: slower on arguments whose result underflows (measured: 23 ms instead of 2.3 ms on a 600 x 3000
+#: array of the local duals late in the hole task, where 16 % of the weights underflow).
+EXP_FLOOR = -700.0
+
+
 def flush_tiny(weights: Array, floor: float = TINY_WEIGHT) -> Array:
-    """Set entries of ``weights`` below ``floor`` (and so every subnormal) to 0, in place."""
-    weights[weights < floor] = 0.0
-    return weights
+    """Set entries of the non-negative ``weights`` below ``floor`` (and so every subnormal) to 0,
+    in place. A multiplication by the mask, ~3x faster than a masked assignment when many entries
+    are flushed (measured on 600 x 3000)."""
+    return np.multiply(weights, weights >= floor, out=weights)

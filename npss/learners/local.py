@@ -27,9 +27,11 @@ from npss.fitting.local_fit import (
     MemoryArrays,
     fit_diagnostics,
     fit_queries,
+    fit_query_means,
     prepare_for_fit,
 )
 from npss.learners.base import Learner, Timer
+from npss.numerics import blas_threads
 from npss.preprocessing import box_normalise
 from npss.samples import Array, Samples
 from npss.weighting.locality import Locality
@@ -57,6 +59,10 @@ class LocallyWeightedLearner(Learner):
         """The once-per-iteration weighting step (none for the memory-based learner)."""
         return {}
 
+    def _prepare_queries(self, queries: Array, min_ess: float) -> None:  # noqa: B027
+        """Work shared by all queries of one ask before its chunks (timed with the weighting
+        phase; the memory learner's warm-start seeds, none for the hybrid)."""
+
     @abstractmethod
     def _fit_weights(self, locality: Locality) -> tuple[Array, dict[str, Array]]:
         """Fit weights P (m, n) for the queries of ``locality`` and their per-query records."""
@@ -72,10 +78,31 @@ class LocallyWeightedLearner(Learner):
             raise ValueError(f"{self.name} learner: ask needs at least one context")
         queries = box_normalise(contexts, self.task.context_low, self.task.context_high)
         min_ess = self.config.min_ess_q_per_dim * self.task.param_dim
-        policies, records = fit_queries(self.memory, queries, self.config, min_ess,
-                                        self._fit_weights, timer, self.weighting_phase)
+        # The whole per-query loop on fit_threads BLAS threads (the duals set their own): BLAS
+        # calls outside a limit (e.g. the hybrid's u @ log d) ran on 2 threads, whose spinning
+        # workers then slowed every following numpy pass (measured: reweight 44 ms, 10 ms on 1).
+        with blas_threads(self.config.fit_threads):
+            with timer(self.weighting_phase):
+                self._prepare_queries(queries, min_ess)
+            policies, records = fit_queries(self.memory, queries, self.config, min_ess,
+                                            self._fit_weights, timer, self.weighting_phase)
         diagnostics = self._weighting_diagnostics(records)
         return policies.mean, policies.covariance, {**diagnostics, **fit_diagnostics(policies)}
+
+    def predict_mean(self, contexts: Array) -> Array:
+        """The policy means at the contexts (Q, D), as ``ask(contexts, rng).means`` (the same
+        numbers), without the covariance work: the local means only (no Sigma_old, CECER or
+        sampling)."""
+        contexts = self._check_contexts(contexts)
+        if self.samples is None:
+            return self._ask_prior(contexts)[0]
+        if contexts.shape[0] == 0:
+            raise ValueError(f"{self.name} learner: predict_mean needs at least one context")
+        queries = box_normalise(contexts, self.task.context_low, self.task.context_high)
+        min_ess = self.config.min_ess_q_per_dim * self.task.param_dim
+        with blas_threads(self.config.fit_threads):
+            self._prepare_queries(queries, min_ess)
+            return fit_query_means(self.memory, queries, self.config, min_ess, self._fit_weights)
 
     def state_dict(self) -> dict[str, Any]:
         """The newest-generation marker of the entropy reference."""
