@@ -75,8 +75,14 @@ class GlobalWeightingConfig:
     v_penalty_grid: tuple[float, ...] = (1e-2, 1e-3, 1e-4)
     """Held-out grid of lambda_V; default from docs/algorithms.md#sec-5.5 (1e-1 and 0 degrade the
     weights)."""
-    cv_every: int = 10
-    """Run the held-out selection on calls 0, k, 2k, ...; 0 never (fallback values); default 10."""
+    cv_every: int = 25
+    """Run the held-out selection on calls 0, k, 2k, ...; 0 never (fallback values). Default 25
+    (not from the paper), measured (docs/algorithms.md#sec-5.5): at 10 the selection took 13 %
+    of a hybrid and 23 % of an eager hole iteration (``benchmarks/speed.py``), at 25 about 5 %
+    and 9 %. On the hole task (2 trials x 150 iterations) the hybrid picked l_V = 2, lambda_V =
+    0.01 at every selection and every non-timing column was identical at 10 and 25; the eager
+    learner's held-out distance was 0.646 m at both (collided 0.228 and 0.223); cart-pole hybrid
+    (2 trials) ended at 488.1 and 486.7 (rounding-level changes move it by about 5)."""
     cv_folds: int = 5
     """Number of held-out folds; default 5."""
     cv_subsample: int = 1000
