@@ -41,7 +41,6 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 from npss.fitting.gp import (
     SparseGP,
@@ -55,6 +54,7 @@ from npss.fitting.gp import (
 )
 from npss.fitting.local_fit import GenerationTracker
 from npss.learners.base import Learner, Timer
+from npss.numerics import blas_threads
 from npss.preprocessing import standardise_contexts
 from npss.samples import Array, Samples
 from npss.weighting.global_weighting import GlobalWeighting, GlobalWeightingConfig
@@ -294,7 +294,7 @@ class EagerLearner(Learner):
     def _tell(self, samples: Samples, timer: Timer) -> dict[str, float]:
         with timer("t_weighting"):
             p, diagnostics = self.weighting(samples.contexts, samples.returns)
-        with timer("t_fitting"), threadpool_limits(self._solve_threads, user_api="blas"):
+        with timer("t_fitting"), blas_threads(self._solve_threads):
             diagnostics.update(self._fit(samples, p))
         return diagnostics
 
@@ -337,7 +337,7 @@ class EagerLearner(Learner):
         targets = residuals[keep] / theta_scale
         jitters = (0.0, *(float(x) for x in cfg.gp_jitter_levels))
         sub = subsample_indices(w, cfg.gp_subsample)
-        with threadpool_limits(cfg.gp_threads, user_api="blas"):
+        with blas_threads(cfg.gp_threads):
             result = fit_hyperparameters(self.xi, inputs[sub], targets[sub], w[sub],
                                          self.bounds, cfg.gp_maxiter, jitters, cfg.gp_ftol)
         fallback, xi = 0, result.xi
@@ -401,7 +401,7 @@ class EagerLearner(Learner):
                 ("gp_variance_min", "gp_variance_max", "gp_variance_bound_max",
                  "gp_variance_exact", "entropy_mean"), 0.0)
         queries = (contexts - policy.context_mean) / policy.context_std
-        with threadpool_limits(self._solve_threads, user_api="blas"):
+        with blas_threads(self._solve_threads):
             mean_y, variance, bound = policy.gp.predict(queries)
         means = policy.prior_mean(queries) + policy.theta_scale * mean_y
         q, d = means.shape

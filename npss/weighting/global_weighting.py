@@ -30,9 +30,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 from scipy.special import logsumexp
-from threadpoolctl import threadpool_limits
 
 from npss.kernels import nystrom, strided_landmarks
+from npss.numerics import blas_threads
 from npss.preprocessing import (
     RETURN_TRANSFORMS,
     box_normalise,
@@ -245,7 +245,7 @@ class GlobalWeighting:
         cfg = self.config
         scale = np.sqrt(features.var(axis=0) / eta0 + penalty)
         scale = np.where(scale > 0, scale, 1.0)
-        with threadpool_limits(cfg.dual_threads, user_api="blas"):
+        with blas_threads(cfg.dual_threads):
             sol = solve_dual(
                 returns, features / scale, cfg.epsilon, penalty=penalty / scale**2, eta0=eta0,
                 v0=None if v0 is None else v0 * scale, eta_bounds=tuple(cfg.eta_bounds),
@@ -304,7 +304,7 @@ class GlobalWeighting:
         """Global weights p (n,) summing to 1 and the diagnostics (``diagnostic_keys``), computed
         with ``dual_threads`` BLAS threads whatever the caller's setting, so that the weights do
         not depend on the launcher or on ``jobs``."""
-        with threadpool_limits(self.config.dual_threads, user_api="blas"):
+        with blas_threads(self.config.dual_threads):
             return self._weights(contexts, returns)
 
     def _weights(self, contexts: Array, returns: Array) -> tuple[Array, dict[str, float]]:

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from npss.numerics import EXP_FLOOR, blas_threads, flush_tiny, packed_indices
+from npss.numerics import EXP_FLOOR, blas_threads, flush_tiny, packed_indices, packed_products
 from npss.preprocessing import RETURN_TRANSFORMS
 from npss.samples import Array
 from npss.weighting.locality import squared_distances
@@ -184,8 +184,7 @@ def _problem(
     returns: Array, features: Array, log_q: Array | None, kernel: GaussianLocality | None = None
 ) -> _Problem:
     z = np.concatenate([returns[:, None], features], axis=1)
-    rows, cols, _ = packed_indices(z.shape[1])
-    z_moments = np.concatenate([z, z[:, rows] * z[:, cols]], axis=1)
+    z_moments = np.concatenate([z, packed_products(z)], axis=1)
     if kernel is None:
         return _Problem(z, z_moments, log_q)
     inverse = 1.0 / np.asarray(kernel.bandwidth, dtype=np.float64) ** 2
