@@ -71,13 +71,18 @@ class LocallyWeightedLearner(Learner):
     def _weighting_diagnostics(self, records: dict[str, Array]) -> dict[str, float]:
         """Summaries over all queries of the records of ``_fit_weights``."""
 
+    def _queries(self, contexts: Array, caller: str) -> tuple[Array, float]:
+        """Box-normalised query contexts (Q, d_c) and the ESS_q target of the locality, for
+        ``ask`` and ``predict_mean`` (a ValueError names ``caller`` if there is no context)."""
+        if contexts.shape[0] == 0:
+            raise ValueError(f"{self.name} learner: {caller} needs at least one context")
+        queries = box_normalise(contexts, self.task.context_low, self.task.context_high)
+        return queries, self.config.min_ess_q_per_dim * self.task.param_dim
+
     def _ask(
         self, contexts: Array, rng: np.random.Generator, timer: Timer
     ) -> tuple[Array, Array, dict[str, float]]:
-        if contexts.shape[0] == 0:
-            raise ValueError(f"{self.name} learner: ask needs at least one context")
-        queries = box_normalise(contexts, self.task.context_low, self.task.context_high)
-        min_ess = self.config.min_ess_q_per_dim * self.task.param_dim
+        queries, min_ess = self._queries(contexts, "ask")
         # The whole per-query loop on fit_threads BLAS threads (the duals set their own): BLAS
         # calls outside a limit (e.g. the hybrid's u @ log d) ran on 2 threads, whose spinning
         # workers then slowed every following numpy pass (measured: reweight 44 ms, 10 ms on 1).
@@ -96,10 +101,7 @@ class LocallyWeightedLearner(Learner):
         contexts = self._check_contexts(contexts)
         if self.samples is None:
             return self._ask_prior(contexts)[0]
-        if contexts.shape[0] == 0:
-            raise ValueError(f"{self.name} learner: predict_mean needs at least one context")
-        queries = box_normalise(contexts, self.task.context_low, self.task.context_high)
-        min_ess = self.config.min_ess_q_per_dim * self.task.param_dim
+        queries, min_ess = self._queries(contexts, "predict_mean")
         with blas_threads(self.config.fit_threads):
             self._prepare_queries(queries, min_ess)
             return fit_query_means(self.memory, queries, self.config, min_ess, self._fit_weights)
