@@ -183,12 +183,15 @@ class Trajectories:
 
 
 class JointDMPReaching:
-    """The search space shared by both hole-reaching variants (a mixin placed before ``Task``):
-    the context box of the config and the initial search distribution over the joint-major
-    theta = [w_1,1..N, g_1, ..., w_J,1..N, g_J], weights 0 +- ``init_weight_std`` and goals
-    ``init_goals`` +- ``init_goal_std`` (docs/tasks.md#sec-2.8)."""
+    """What both hole-reaching variants share (a mixin placed before ``Task``): the episode
+    details, the context box of the config and the initial search distribution over the
+    joint-major theta = [w_1,1..N, g_1, ..., w_J,1..N, g_J], weights 0 +- ``init_weight_std`` and
+    goals ``init_goals`` +- ``init_goal_std`` (docs/tasks.md#sec-2.8)."""
 
     config: Any
+    detail_names: ClassVar[tuple[str, ...]] = (
+        "steps", "collided", "final_x", "final_y", "distance", "success"
+    )
 
     @property
     def context_low(self) -> Array:
@@ -218,9 +221,6 @@ class HoleReaching(JointDMPReaching, Task):
 
     name: ClassVar[str] = "hole"
     Config: ClassVar[type] = HoleReachingConfig
-    detail_names: ClassVar[tuple[str, ...]] = (
-        "steps", "collided", "final_x", "final_y", "distance", "success"
-    )
 
     def __init__(self, config: HoleReachingConfig | None = None) -> None:
         super().__init__(config)

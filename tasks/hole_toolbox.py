@@ -386,9 +386,6 @@ class HoleReachingToolbox(JointDMPReaching, Task):
 
     name: ClassVar[str] = "hole_toolbox"
     Config: ClassVar[type] = HoleReachingToolboxConfig
-    detail_names: ClassVar[tuple[str, ...]] = (
-        "steps", "collided", "final_x", "final_y", "distance", "success"
-    )
 
     def __init__(self, config: HoleReachingToolboxConfig | None = None) -> None:
         super().__init__(config)
