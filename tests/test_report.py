@@ -143,6 +143,24 @@ def test_every_panel_draws_every_learner_with_the_logged_numbers(sweep: Path) ->
             plt.close(fig)
 
 
+def test_curves_csv_holds_the_logged_numbers_exactly(sweep: Path, report: Path) -> None:
+    """curves.csv: one row per learner x trial x iteration, the values of iterations.csv read
+    back bit for bit (times to the microsecond), runs named relative to the sweep folder."""
+    curves = pd.read_csv(report / "curves.csv")
+    assert list(curves.learner.unique()) == LEARNERS
+    assert len(curves) == len(LEARNERS) * 2 * (TINY.iterations + 1)
+    assert not any(Path(run).is_absolute() for run in curves.run)
+    for folder in sorted(p for p in sweep.iterdir() if p.is_dir()):
+        logged = pd.read_csv(folder / "iterations.csv")
+        rows = curves[curves.run == folder.name].reset_index(drop=True)
+        assert len(rows) == len(logged)
+        for column in ("seed", "trial", "iteration", "rollouts", "mean_return", "eval_return",
+                       "distance_mean", "eval_distance_mean"):
+            np.testing.assert_array_equal(rows[column].to_numpy(), logged[column].to_numpy(),
+                                          err_msg=f"{folder.name}: {column}")
+        np.testing.assert_allclose(rows.t_iteration, logged.t_iteration, atol=5e-7, rtol=0)
+
+
 def test_summary_equals_pandas_on_the_csvs(sweep: Path, report: Path) -> None:
     summary = pd.read_csv(report / "summary.csv").set_index("learner")
     assert list(summary.index) == LEARNERS  # the fixed learner order

@@ -16,9 +16,14 @@ Written to the output folder, per task:
   exploratory episodes and of the policy mean, the policy mean's final tip distance and its
   success rate, against rollouts.
 
+- ``curves.csv``: the logged numbers behind the curves, one row per learner x trial x
+  iteration (:func:`npss.report.summary.curves_table`): returns, held-out return, the task
+  details, the per-phase times; a rerun of a trial's first iterations can be compared with it
+  exactly.
+
 With a single task the files have these plain names; with several tasks each name gets the task
-as a suffix (``returns_hole.png``, ``returns_cartpole.png``). For all tasks together:
-``summary.csv``, ``summary.md`` and ``index.html`` (a self-contained page, see
+as a suffix (``returns_hole.png``, ``returns_cartpole.png``, ``curves_hole.csv``). For all tasks
+together: ``summary.csv``, ``summary.md`` and ``index.html`` (a self-contained page, see
 :mod:`npss.report.page`).
 
 Conventions (defaults not from the paper are marked):
@@ -59,6 +64,7 @@ from npss.report.summary import (
     DDOF,
     band_for,
     curve,
+    curves_table,
     learner_styles,
     ordered_labels,
     rollouts_to_fraction,
@@ -97,18 +103,21 @@ def write_report(
         styles = learner_styles(df)
         tasks = sorted(df.task.unique())
         figures: dict[str, list[Path]] = {}
+        tables: list[Path] = []
         for task, suffix in figure_stems(tasks).items():
             k = band_for(task, band)
             figures[task] = report_figures.write_task_figures(
                 df[df.task == task], task, k, DDOF, styles, out, suffix)
+            tables.append(out / f"curves{suffix}.csv")
+            curves_table(df[df.task == task]).to_csv(tables[-1], index=False)
         summary.to_csv(out / "summary.csv", index=False)
         bands = {task: band_for(task, band) for task in tasks}
         pages = report_page.write_pages(summary, figures, bands, DDOF, out)
     except OSError as error:
         raise ReportError(f"{out}: cannot write the report: {error}") from None
     files = [p for task in tasks for p in figures[task]]
-    return Report(out, (*files, out / "summary.csv", *pages), tuple(warnings))
+    return Report(out, (*files, *tables, out / "summary.csv", *pages), tuple(warnings))
 
 
-__all__ = ["Report", "ReportError", "band_for", "curve", "learner_styles", "load_runs",
-           "ordered_labels", "rollouts_to_fraction", "summarize", "write_report"]
+__all__ = ["Report", "ReportError", "band_for", "curve", "curves_table", "learner_styles",
+           "load_runs", "ordered_labels", "rollouts_to_fraction", "summarize", "write_report"]

@@ -5,7 +5,9 @@
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -35,6 +37,41 @@ DETAILS = (
     ("final_eval_collided_mean", "eval_collided_mean", "final eval collided", True),
     ("final_eval_distance_mean", "eval_distance_mean", "final eval distance", False),
 )
+
+
+#: Columns of ``curves.csv`` besides task / learner / run: what identifies a row, then the
+#: logged values (those a log does not have are left out).
+CURVE_KEYS = ("seed", "trial", "iteration", "rollouts")
+#: Decimals of the times (seconds) in ``curves.csv`` [default: microseconds keep the table small;
+#: every other value is written exactly].
+TIME_DECIMALS = 6
+CURVE_VALUES = ("mean_return", "std_return", "eval_return", "collided_mean", "distance_mean",
+                "success_mean", "eval_collided_mean", "eval_distance_mean", "eval_success_mean",
+                *PHASES)
+
+
+def curves_table(df: pd.DataFrame) -> pd.DataFrame:
+    """``curves.csv``: one row per task x learner label x trial x iteration, with the columns of
+    CURVE_KEYS and CURVE_VALUES that the logs have, as logged (float64, written with the
+    shortest representation that reads back exactly; times rounded to TIME_DECIMALS); ``run``
+    is the run folder relative to the folder all runs share (so the table holds no absolute
+    path)."""
+    folders = [Path(run) for run in df.run.unique()]
+    root = Path(os.path.commonpath(folders)) if len(folders) > 1 else folders[0].parent
+    keys = [c for c in CURVE_KEYS if c in df]
+    values = [c for c in CURVE_VALUES if c in df and np.isfinite(df[c].to_numpy()).any()]
+    table = df.assign(run=[Path(run).relative_to(root).as_posix() for run in df.run])
+    table = table[["task", "learner", "label", "run", *keys, *values]]
+    order = {label: i for i, label in enumerate(ordered_labels(df))}
+    table = table.assign(_order=table.label.map(order)).sort_values(
+        ["task", "_order", "run", "trial", "iteration"], kind="stable")
+    table = table.drop(columns=["learner", "_order"]).rename(columns={"label": "learner"})
+    for key in ("seed", "trial", "iteration", "rollouts"):
+        if key in table and np.isfinite(table[key].to_numpy()).all():
+            table[key] = table[key].astype(np.int64)
+    times = [c for c in PHASES if c in table]
+    table[times] = table[times].round(TIME_DECIMALS)  # timings differ between runs anyway
+    return table.reset_index(drop=True)
 
 
 def band_for(task: str, band: float | None = None) -> float:
