@@ -46,7 +46,9 @@ def test_tell_and_ask_contract(rng):
     assert all(isinstance(v, float) and np.isfinite(v) for v in told.values())
     assert told["t_weighting"] > 0 and told["t_fitting"] > 0
     assert told["gp_fallback"] == 0.0 and told["gp_points"] == 120.0
-    off = proposals.covariances * (1 - np.eye(4))
+    diagonal = npss.make_learner("eager", task, **SMALL, exploration_shape="diagonal")
+    diagonal.tell(samples)
+    off = diagonal.ask(task.sample_contexts(30, rng), rng).covariances * (1 - np.eye(4))
     assert np.all(off == 0)  # diag(s^2) sigma_*^2
 
 
@@ -57,7 +59,7 @@ def test_policy_is_the_weighted_gp(rng, method):
     exactly, and with the sparse GP when its greedy selection runs to the numerical rank of
     K_f (m <= n = 120 inducing points, residual at rounding level)."""
     task, learner, samples = make(rng, exploration_control="none", gp_prior_mean="constant",
-                                 **method)
+                                 exploration_shape="diagonal", **method)
     learner.tell(samples)
     p, _ = GlobalWeighting(learner.config, task.context_low, task.context_high)(
         samples.contexts, samples.returns)  # a fresh weighting repeats the learner's first call
@@ -79,12 +81,81 @@ def test_policy_is_the_weighted_gp(rng, method):
                                    scale[j] ** 2 * (ref_std**2 + s_n**2), rtol=1e-7)
 
 
+def test_full_shape_is_the_weighted_residual_covariance(rng):
+    """exploration_shape=full: the same means as the diagonal shape, and covariances
+    kappa sigma_*^2(c*) diag(s) R diag(s) with R the weighted correlation of the residuals
+    (checked against numpy's weighted covariance); the logged entropy is that of the Gaussians."""
+    options = {"exploration_control": "none", "gp_prior_mean": "constant"}
+    task, diagonal, samples = make(rng, **options, exploration_shape="diagonal")
+    full = npss.make_learner("eager", task, **SMALL, **options, exploration_shape="full")
+    diagonal.tell(samples), full.tell(samples)
+    queries = task.sample_contexts(10, rng)
+    by_diag = diagonal.ask(queries, np.random.default_rng(1))
+    by_full = full.ask(queries, np.random.default_rng(1))
+    np.testing.assert_allclose(by_full.means, by_diag.means, rtol=1e-12, atol=1e-12)
+    p, _ = GlobalWeighting(full.config, task.context_low, task.context_high)(
+        samples.contexts, samples.returns)
+    reference = np.cov(samples.thetas.T, aweights=p, bias=True)  # residuals of theta_p
+    scale = np.sqrt(np.diagonal(reference))
+    for j in range(10):
+        variance = by_diag.covariances[j, 0, 0] / scale[0] ** 2  # sigma_*^2(c*), kappa = 1
+        np.testing.assert_allclose(by_full.covariances[j], variance * reference, rtol=1e-8,
+                                   atol=1e-12)
+        np.testing.assert_allclose(np.diagonal(by_full.covariances[j]),
+                                   np.diagonal(by_diag.covariances[j]), rtol=1e-10)
+    sign, log_det = np.linalg.slogdet(by_full.covariances)
+    assert np.all(sign > 0)
+    entropy = 0.5 * (4 * np.log(2 * np.pi * np.e) + log_det)
+    assert by_full.diagnostics["entropy_mean"] == pytest.approx(entropy.mean(), rel=1e-10)
+
+
+def test_posterior_shape_is_the_correlation_around_the_gp_mean(rng):
+    """exploration_shape=posterior: R is the weighted correlation of Y minus the GP's posterior
+    mean at the training contexts; the diagonal (the per-dimension variances) is unchanged."""
+    options = {"exploration_control": "none", "gp_prior_mean": "constant"}
+    task, learner, samples = make(rng, **options, exploration_shape="posterior")
+    diagonal = npss.make_learner("eager", task, **SMALL, **options, exploration_shape="diagonal")
+    learner.tell(samples), diagonal.tell(samples)
+    policy = learner.policy
+    p, _ = GlobalWeighting(learner.config, task.context_low, task.context_high)(
+        samples.contexts, samples.returns)
+    targets = (samples.thetas - policy.theta_mean) / policy.theta_scale
+    residuals = targets - policy.gp.training_mean
+    second = residuals.T @ (p[:, None] * residuals)
+    std = np.sqrt(np.diagonal(second))
+    np.testing.assert_allclose(policy.shape @ policy.shape.T, second / np.outer(std, std),
+                               atol=1e-10)
+    queries = task.sample_contexts(5, rng)
+    by_shape = learner.ask(queries, np.random.default_rng(1)).covariances
+    by_diag = diagonal.ask(queries, np.random.default_rng(1)).covariances
+    np.testing.assert_allclose(np.diagonal(by_shape, axis1=1, axis2=2),
+                               np.diagonal(by_diag, axis1=1, axis2=2), rtol=1e-10)
+    assert np.abs(by_shape - by_shape * np.eye(4)).max() > 0  # correlations are kept
+
+
+def test_residual_correlation_is_a_unit_diagonal_factor(rng):
+    residuals = rng.standard_normal((50, 5)) @ rng.standard_normal((5, 5))
+    p = rng.random(50)
+    p /= p.sum()
+    factor = eager_module.residual_correlation(residuals, p)
+    reference = np.cov(residuals.T, aweights=p, bias=True) + np.outer(
+        p @ residuals, p @ residuals)  # the second moment about 0
+    std = np.sqrt(np.diagonal(reference))
+    np.testing.assert_allclose(factor @ factor.T, reference / np.outer(std, std), atol=1e-12)
+    collinear = np.repeat(residuals[:, :1], 3, axis=1)  # rank 1: jitter, still unit diagonal
+    factor = eager_module.residual_correlation(collinear, p)
+    assert np.all(np.isfinite(factor))
+    np.testing.assert_allclose(np.diagonal(factor @ factor.T), 1.0, atol=1e-12)
+
+
 def test_sparse_policy_approximates_the_exact_one_and_repeats_itself(rng):
     """Same memory, same ML-II: the sparse GP with m = 32 of n = 300 inducing contexts gives
-    nearly the exact learner's proposals, and two sparse learners give identical numbers."""
-    task, exact, samples = make(rng, n=300, gp_method="exact", gp_variance_landmarks=0)
+    nearly the exact learner's proposals (GP variances: the diagonal shape), and two sparse
+    learners give identical numbers."""
+    task, exact, samples = make(rng, n=300, gp_method="exact", gp_variance_landmarks=0,
+                                exploration_shape="diagonal")
     options = {**SMALL, "gp_method": "sparse", "gp_inducing_points": 32,
-               "gp_inducing_tolerance": 0.0}
+               "gp_inducing_tolerance": 0.0, "exploration_shape": "diagonal"}
     sparse = [npss.make_learner("eager", task, **options) for _ in range(2)]
     told = [learner.tell(samples) for learner in (exact, *sparse)]
     assert told[0]["gp_inducing_points"] == 0.0 and told[1]["gp_inducing_points"] == 32.0

@@ -12,6 +12,7 @@ from scipy.optimize import check_grad
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel
 
+import npss.fitting.gp as gp_module
 from npss.fitting.gp import (
     INDUCING_FLOOR,
     cholesky_with_jitter,
@@ -277,3 +278,19 @@ def test_sparse_gp_is_deterministic_and_follows_the_jitter_policy(rng):
     bad[3] = np.nan
     assert fit_sparse_gp(xi, x, y, bad, JITTERS, 100) is None
     assert fit_sparse_gp(xi, x, y, np.full(300, 1e308), JITTERS, 100) is None  # overflow
+
+
+@pytest.mark.parametrize("sparse", [False, True])
+def test_training_mean_is_the_prediction_at_the_training_inputs(sparse: bool) -> None:
+    rng = np.random.default_rng(3)
+    inputs = rng.uniform(-2, 2, (80, 2))
+    targets = np.c_[np.sin(inputs[:, 0]), np.cos(inputs[:, 1])]
+    targets += 0.1 * rng.standard_normal((80, 2))
+    weights = rng.uniform(0.1, 2.0, 80)
+    xi = gp_module.pack(np.array([0.8, 1.2]), 1.0, 0.3)
+    if sparse:
+        model = gp_module.fit_sparse_gp(xi, inputs, targets, weights, (1e-8,), 80, 0.0)
+    else:
+        model = gp_module.fit_gp(xi, inputs, targets, weights, (1e-8,))
+    mean, _, _ = model.predict(inputs)
+    np.testing.assert_allclose(model.training_mean, mean, atol=1e-8)

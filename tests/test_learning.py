@@ -10,11 +10,13 @@ from npss.experiment.config import RunConfig, Schedule
 from npss.experiment.trial import run_trial
 
 SCHEDULE = Schedule(initial=300, per_iteration=60, keep=300, iterations=25, eval_contexts=50)
-# CECER lowers the entropy by at most gamma = gamma_per_dim * D nats per update. The default
-# (0.02 per dimension) is sized for the paper's 500 hole iterations; in 25 iterations it would
-# keep most of the initial exploration noise (E||noise||^2 ~ 8 of the initial -15) by design.
-# The test checks learning, so it lets the exploration shrink faster.
-OPTIONS = {"memory": {"gamma_per_dim": 0.05}, "hybrid": {"gamma_per_dim": 0.05}}
+# CECER lowers the entropy by at most gamma = gamma_per_dim * D nats per update, and the eager
+# learner's exploration control by exactly gamma. The defaults (0.01-0.04 per dimension) are
+# sized for the paper's 500 hole iterations; in 25 iterations they would keep most of the
+# initial exploration noise (E||noise||^2 ~ 8 of the initial -15) by design. The test checks
+# learning, so it lets the exploration shrink faster.
+OPTIONS = {"memory": {"gamma_per_dim": 0.05}, "hybrid": {"gamma_per_dim": 0.05},
+           "eager": {"gamma_per_dim": 0.02}}
 
 
 def curve(learner: str, seed: int) -> tuple[np.ndarray, np.ndarray]:

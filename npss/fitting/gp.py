@@ -203,6 +203,8 @@ class WeightedGP:
     m_matrix: Array | None
     """(r, r) = Phi^T K_y^-1 Phi."""
     variance_tolerance: float
+    training_mean: Array
+    """(n, D) posterior mean of Y at the training inputs, K_f alpha."""
 
     def predict(self, queries: Array) -> tuple[Array, Array, Array]:
         """Posterior mean (Q, D) of Y, predictive variance (Q,) s_f^2 + sigma_n^2 - k^T K_y^-1 k,
@@ -265,7 +267,7 @@ def fit_gp(
             m_matrix = phi.T @ b_matrix
             m_matrix = 0.5 * (m_matrix + m_matrix.T)
     return WeightedGP(scaled, np.asarray(xi, dtype=np.float64).copy(), factor, alpha, jitter,
-                      nmap, b_matrix, m_matrix, float(variance_tolerance))
+                      nmap, b_matrix, m_matrix, float(variance_tolerance), k_f @ alpha)
 
 
 #: Inducing points chosen per block of the greedy selection, and the candidates per block (the
@@ -350,6 +352,8 @@ class SparseGP:
     residual_max: float
     """max_i (s_f^2 - q_ii) d_i / sigma_n^2: the largest training residual of the inducing
     approximation relative to that point's noise variance."""
+    training_mean: Array
+    """(n, D) DTC posterior mean of Y at the training inputs, V^T beta."""
 
     @property
     def size(self) -> int:
@@ -410,4 +414,4 @@ def fit_sparse_gp(
     beta = cho_solve_lower(a_factor, rows @ (precision[:, None] * targets))
     return SparseGP(scaled[pivots], np.asarray(xi, dtype=np.float64).copy(),
                     np.tril(rows[:, pivots].T), a_factor, beta, float(chol.levels[0]),
-                    float(np.max(residual * precision)))
+                    float(np.max(residual * precision)), rows.T @ beta)

@@ -14,14 +14,16 @@ GP on at most ``gp_inducing_points`` greedily chosen inducing contexts, O(n m^2)
 policy (docs/algorithms.md#sec-5.8): jitter levels, then the previous hyperparameters, then the
 previous policy (before any policy exists: the task's initial distribution). ``ask`` evaluates
 the GP at all Q contexts at once (docs/algorithms.md#sec-8.3) and returns the search distribution
-N(theta_p + s * mu(c*), kappa diag(s^2) sigma_*^2(c*)); the base class samples it.
+N(theta_p + s * mu(c*), kappa sigma_*^2(c*) diag(s) R diag(s)), R the correlation matrix of
+``exploration_shape`` (I for "diagonal"); the base class samples it.
 
 Exploration control (``exploration_control``, default "entropy"): the scalar kappa is set in
 every ``tell`` so that the mean entropy of the new search distribution at the contexts of the newest
 generation (the samples the previous policy drew, found by ``GenerationTracker``) is the mean
 entropy of those samples' own covariances minus gamma = gamma_per_dim * D::
 
-    H_raw(c) = 1/2 sum_j log(2 pi e s_j^2 sigma_*^2(c)),   H_prev = mean_i H(Sigma_i), i newest
+    H_raw(c) = 1/2 sum_j log(2 pi e s_j^2 sigma_*^2(c)) + 1/2 log det R,
+    H_prev = mean_i H(Sigma_i), i newest
     log kappa = 2 (H_prev - gamma - mean_r H_raw(c_r)) / D
 
 where H_raw is averaged over a fixed set of REFERENCE_CONTEXTS contexts drawn from the task's
@@ -54,7 +56,7 @@ from npss.fitting.gp import (
 )
 from npss.fitting.local_fit import GenerationTracker
 from npss.learners.base import Learner, Timer
-from npss.numerics import blas_threads
+from npss.numerics import blas_threads, jittered_cholesky
 from npss.preprocessing import standardise_contexts
 from npss.samples import Array, Samples
 from npss.weighting.global_weighting import GlobalWeighting, GlobalWeightingConfig
@@ -62,6 +64,10 @@ from npss.weighting.global_weighting import GlobalWeighting, GlobalWeightingConf
 #: Contexts (drawn once, seeded) at which the controlled exploration compares entropies.
 REFERENCE_CONTEXTS = 500
 REFERENCE_SEED = 20160901
+
+EXPLORATION_SHAPES = ("diagonal", "full", "posterior")
+#: Relative jitters tried on the residual correlation matrix of the "full" shape.
+SHAPE_JITTERS = (1e-10, 1e-8, 1e-6, 1e-4)
 
 FALLBACKS = ("none", "previous hyperparameters", "previous policy", "initial distribution")
 
@@ -138,6 +144,25 @@ class EagerConfig(GlobalWeightingConfig):
     measured (docs/ablations.md): with "none" the exploration never shrinks (ML-II keeps
     sigma_n ~ 0.6-1.15 in standardised units); on cart-pole the final exploratory return was
     413.6 (previous defaults, 5 trials) and 500.0 with the control (2 trials)."""
+    exploration_shape: str = "posterior"
+    """The covariance across parameters of the search distribution, kappa sigma_*^2(c*) B with
+    B = diag(s) R diag(s) (an intrinsic coregionalisation model: the GP mean is the same for
+    every choice, only its predictive covariance across parameters changes):
+
+    - "diagonal": R = I, independent GPs per standardised dimension (the form of
+      docs/algorithms.md#sec-5.6);
+    - "full": R the weighted correlation matrix of the residuals Y that the GP models (around
+      the prior mean), so the exploration keeps the correlations of the weighted solutions,
+      including those between contexts that the prior mean does not capture;
+    - "posterior": R the weighted correlation matrix of the residuals around the GP's own
+      posterior mean at the training contexts, the spread that the context dependence does not
+      explain.
+
+    Default (not from the paper), measured on the hole task (docs/ablations.md#sec-10, 2 trials x
+    500 iterations, gamma_per_dim 0.02): held-out distance of the policy mean 0.526 m
+    ("posterior"), 0.657 m ("diagonal"), 0.365 m ("full"), with exploratory collision rates
+    0.18, 0.18 and 0.27; on cart-pole the final exploratory return was 500.0 in both trials
+    with "posterior"."""
     gp_prior_mean: str = "linear"
     """The GP's prior mean: "constant", the weighted mean theta_p (docs/algorithms.md#sec-5.6), or
     "linear", a weighted least-squares fit theta ~ b + A^T c~ on which the GP models the residuals
@@ -149,12 +174,14 @@ class EagerConfig(GlobalWeightingConfig):
     140 against 0.819 m at 150 (1 trial each), and the cart-pole final exploratory return 500.0 (2
     trials). On the quadratic task (a sinusoidal optimum) it was a
     little slower (held-out return -1.47 against -0.81 after 15 iterations, 1 seed)."""
-    gamma_per_dim: float = 0.02
-    """Entropy drop per iteration of the controlled exploration, gamma = gamma_per_dim * D nats;
-    the same rate as the memory-based and hybrid learners' CECER bound. Default (not from the
-    paper), measured (docs/ablations.md): the realised drop is gamma (0.60 of 0.6 on the hole
-    task, 0.080 of 0.08 on cart-pole, where the final exploratory return rose from 413.6 to
-    500.0)."""
+    gamma_per_dim: float = 0.01
+    """Entropy drop per iteration of the controlled exploration, gamma = gamma_per_dim * D nats
+    (0.3 for the 30-D hole task). Default (not from the paper), measured (docs/ablations.md,
+    sections 6 and 10): the realised drop is gamma (0.60 of 0.6 at 0.02 on the hole task, 0.080
+    of 0.08 on cart-pole, where the final exploratory return rose from 413.6 to 500.0 with the
+    control). With the "posterior" exploration shape, 0.01 against 0.02 (hole, 2 trials x 500
+    iterations): held-out distance 0.317 m against 0.526 m at the same exploratory collision rate
+    (0.17 / 0.18) and return (-17.6 / -18.1); cart-pole 500.0 in both trials."""
     gp_threads: int = 1
     """BLAS threads for ML-II on the subsample and for the sparse GP's fit and predictions;
     default 1: on the 2-core machine one NLML evaluation (n = 1000) took 0.06 s with 1 thread and
@@ -193,6 +220,9 @@ class EagerConfig(GlobalWeightingConfig):
         if self.gp_prior_mean not in ("constant", "linear"):
             raise ValueError("learner.gp_prior_mean must be 'constant' or 'linear', got "
                              f"{self.gp_prior_mean!r}")
+        if self.exploration_shape not in EXPLORATION_SHAPES:
+            raise ValueError(f"learner.exploration_shape must be one of {EXPLORATION_SHAPES}, "
+                             f"got {self.exploration_shape!r}")
         if self.exploration_control not in ("entropy", "none"):
             raise ValueError("learner.exploration_control must be 'entropy' or 'none', got "
                              f"{self.exploration_control!r}")
@@ -216,6 +246,15 @@ class EagerPolicy:
     slopes: Array | None = None
     """(d_c, D) slopes of the weighted linear prior mean on standardised contexts (None: the
     constant prior mean theta_p)."""
+    shape: Array | None = None
+    """(D, D) lower Cholesky factor of the correlation matrix R of ``exploration_shape`` =
+    "full" (None: R = I, the diagonal shape)."""
+
+    def shape_log_det(self) -> float:
+        """log det R (0 for the diagonal shape)."""
+        if self.shape is None:
+            return 0.0
+        return float(2.0 * np.log(np.diagonal(self.shape)).sum())
 
     def prior_mean(self, standard_contexts: Array) -> Array:
         """The GP's prior mean at standardised contexts (m, d_c): (m, D)."""
@@ -234,6 +273,24 @@ def weighted_linear_fit(contexts: Array, thetas: Array, p: Array,
     gram[1:, 1:] += ridge * np.eye(contexts.shape[1])
     beta = np.linalg.solve(gram, design.T @ (p[:, None] * thetas))
     return beta[0], beta[1:]
+
+
+def residual_correlation(standard_residuals: Array, p: Array,
+                         jitters: tuple[float, ...] = SHAPE_JITTERS) -> Array:
+    """Lower Cholesky factor L of R, the weighted correlation matrix of the standardised
+    residuals Y (n, D) with weights p (sum 1): R = sum_i p_i y_i y_i^T rescaled to a unit
+    diagonal, with the first of ``jitters`` (times I) that makes it positive definite if it is not
+    already (the identity if none does); the rows of L are rescaled so that L L^T keeps a unit
+    diagonal."""
+    second = standard_residuals.T @ (p[:, None] * standard_residuals)
+    std = np.sqrt(np.maximum(np.diagonal(second), np.finfo(np.float64).tiny))
+    correlation = second / np.outer(std, std)
+    correlation = 0.5 * (correlation + correlation.T)
+    result = jittered_cholesky(correlation[None], jitters, 1.0)
+    if not np.isfinite(result.levels[0]):  # not even the largest jitter helped: no correlations
+        return np.eye(correlation.shape[0])
+    factor = result.factors[0]
+    return factor / np.sqrt(np.sum(factor**2, axis=1))[:, None]
 
 
 def weighted_standardisation(thetas: Array, p: Array) -> tuple[Array, Array, float]:
@@ -335,6 +392,8 @@ class EagerLearner(Learner):
             residuals = samples.thetas - theta_mean
         inputs, w = contexts[keep], weights[keep]
         targets = residuals[keep] / theta_scale
+        shape = (residual_correlation(residuals / theta_scale, p)
+                 if cfg.exploration_shape == "full" else None)
         jitters = (0.0, *(float(x) for x in cfg.gp_jitter_levels))
         sub = subsample_indices(w, cfg.gp_subsample)
         with blas_threads(cfg.gp_threads):
@@ -349,8 +408,10 @@ class EagerLearner(Learner):
             fallback = 2 if self.policy is not None else 3
         else:
             self.xi = xi.copy()
+            if cfg.exploration_shape == "posterior":
+                shape = residual_correlation(targets - gp.training_mean, p[keep] / p[keep].sum())
             self.policy = EagerPolicy(gp, mean_c, std_c, theta_mean, theta_scale,
-                                      slopes=slopes)
+                                      slopes=slopes, shape=shape)
         control = self._control(samples, newest, theta_scale) if gp is not None else {}
         in_use = self.policy.gp.jitter if self.policy is not None else 0.0
         sparse = self.policy.gp if self.policy is not None and isinstance(
@@ -380,13 +441,15 @@ class EagerLearner(Learner):
             else float("nan")
         contexts = (self.reference_contexts - policy.context_mean) / policy.context_std
         _, variance, _ = policy.gp.predict(contexts)
-        raw = float(np.mean(constant + np.sum(np.log(theta_scale)) + 0.5 * dim * np.log(variance)))
+        raw = float(np.mean(constant + np.sum(np.log(theta_scale)) + 0.5 * policy.shape_log_det()
+                            + 0.5 * dim * np.log(variance)))
         gamma = float(self.config.gamma_per_dim) * dim
         kappa = 1.0
         if self.config.exploration_control == "entropy" and np.isfinite(previous):
             kappa = float(np.exp(2.0 * (previous - gamma - raw) / dim))
         self.policy = EagerPolicy(policy.gp, policy.context_mean, policy.context_std,
-                                  policy.theta_mean, policy.theta_scale, kappa, policy.slopes)
+                                  policy.theta_mean, policy.theta_scale, kappa, policy.slopes,
+                                  policy.shape)
         return {"exploration_scale": kappa, "entropy_raw_mean": raw,
                 "entropy_previous_mean": previous, "generation_size": float(newest),
                 "entropy_drop_mean": previous - (raw + 0.5 * dim * np.log(kappa))}
@@ -405,11 +468,16 @@ class EagerLearner(Learner):
             mean_y, variance, bound = policy.gp.predict(queries)
         means = policy.prior_mean(queries) + policy.theta_scale * mean_y
         q, d = means.shape
-        covariances = np.zeros((q, d, d))
-        diag = np.arange(d)
-        covariances[:, diag, diag] = (policy.exploration_scale * policy.theta_scale**2
-                                      * variance[:, None])
-        entropy = 0.5 * np.sum(np.log(2.0 * np.pi * np.e * covariances[:, diag, diag]), axis=1)
+        scales = policy.exploration_scale * variance  # (Q,): kappa sigma_*^2(c*)
+        if policy.shape is None:
+            covariances = np.zeros((q, d, d))
+            diag = np.arange(d)
+            covariances[:, diag, diag] = scales[:, None] * policy.theta_scale**2
+        else:
+            root = policy.theta_scale[:, None] * policy.shape
+            covariances = scales[:, None, None] * (root @ root.T)
+        entropy = (0.5 * d * np.log(2.0 * np.pi * np.e * scales) + np.sum(np.log(
+            policy.theta_scale)) + 0.5 * policy.shape_log_det())
         return means, covariances, {
             "entropy_mean": float(entropy.mean()),
             "gp_variance_min": float(variance.min()), "gp_variance_max": float(variance.max()),
