@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from npss.fitting.regression import (
+    negligible_columns,
     prepare_design,
     solve_moments,
     weighted_linear_gaussian,
@@ -167,3 +168,28 @@ def test_bad_input_raises(change: dict, message: str) -> None:
     args.update(change)
     with pytest.raises(ValueError, match=message):
         weighted_linear_gaussian(**args)
+
+
+def test_negligible_columns_leave_the_moments_unchanged_within_their_bound() -> None:
+    """Samples below column_floor x the row sum in every row are left out of the moment GEMM;
+    the moments match the full GEMM to rounding (the bound n_left_out x floor x max|F| is far
+    below it), also for the mean-only columns, and a small floor or share changes nothing."""
+    inputs, targets, weights = problem(3, n=60, q=7, offset=5.0)
+    weights[:, 10:35] *= 1e-40  # a block of negligible samples in every row (40 % of them)
+    weights /= weights.sum(axis=1, keepdims=True)
+    design = prepare_design(inputs, targets)
+    keep = negligible_columns(weights, weights.sum(axis=1), 1e-30)
+    np.testing.assert_array_equal(keep, ~np.isin(np.arange(60), np.arange(10, 35)))
+    full, skipped = weighted_moments(design, weights), weighted_moments(design, weights,
+                                                                       column_floor=1e-30)
+    for name in ("gram", "cross", "second", "row_sums"):
+        np.testing.assert_allclose(getattr(skipped, name), getattr(full, name), rtol=1e-13,
+                                   atol=1e-15)
+    mean_only = weighted_moments(design, weights, second=False, column_floor=1e-30)
+    np.testing.assert_array_equal(mean_only.cross, skipped.cross)
+    assert negligible_columns(weights, weights.sum(axis=1), 0.0) is None
+    assert negligible_columns(weights, weights.sum(axis=1), 1e-50) is None  # nothing that small
+    few = weights.copy()
+    few[:, 10:35] = weights[:, 40:41]  # only 2 of 60 samples left below the floor: below 10 %
+    few[:, 10:12] *= 1e-40
+    assert negligible_columns(few, few.sum(axis=1), 1e-30) is None

@@ -125,13 +125,22 @@ class LocalFitConfig:
     CECER fixes only the total entropy: it may pay for an expansion along the directions where
     S is wide (on the hole task the goal angles, where neighbouring good solutions differ) by
     collapsing others. Default (not from the paper), docs/ablations.md."""
+    moment_weight_floor: float = 1e-30
+    """Samples whose fit weight is at most this times the row sum in every query are left out
+    of the moment GEMM of steps 3-4 (0: every sample enters; ``npss.fitting.regression.
+    negligible_columns``). Each normalised moment changes by at most (samples left out) x
+    moment_weight_floor x the largest per-sample product, far below float64 rounding at 1e-30.
+    Default (not from the paper): on the hole task the colliding episodes (20-36 % of the memory)
+    have weights below 1e-38 in every query, the others above 1e-10, and the moment GEMM of
+    600 queries at n = 3000 took 29 ms instead of 40 ms (docs/algorithms.md#sec-8.2)."""
     fit_threads: int = 1
     """BLAS threads of the local fit (0: the BLAS default). Default (not from the paper):
     measured on this 2-core machine, 2 threads made the memory learner's ask ~10 % faster when
     the machine was idle but ~40 % slower while one other process ran (e.g. parallel trials)."""
 
     def __post_init__(self) -> None:
-        for key in ("gamma_per_dim", "ridge_scale", "jitter_scale", "psd_tolerance"):
+        for key in ("gamma_per_dim", "ridge_scale", "jitter_scale", "psd_tolerance",
+                    "moment_weight_floor"):
             if not float(getattr(self, key)) >= 0:
                 raise ValueError(f"learner.{key} must be >= 0, got {getattr(self, key)}")
         for key in ("query_chunk", "cecer_bisection_steps"):
@@ -346,7 +355,8 @@ def fit_local_means(
     with blas_threads(config.fit_threads):
         design = memory.design
         offsets = queries - memory.centre
-        moments = weighted_moments(design, weights, second=False)
+        moments = weighted_moments(design, weights, second=False,
+                                   column_floor=config.moment_weight_floor)
         ridge = slope_ridge(moments.gram, offsets, config.ridge_scale)
         beta = solve_mean(design, moments, ridge, np.arange(design.inputs.shape[1]) > 0)
         return _local_mean(offsets, beta)
@@ -363,7 +373,7 @@ def _fit_local(
 ) -> LocalPolicies:
     design = memory.design
     offsets = queries - memory.centre
-    moments = weighted_moments(design, weights)
+    moments = weighted_moments(design, weights, column_floor=config.moment_weight_floor)
     ridge = slope_ridge(moments.gram, offsets, config.ridge_scale)
     penalise = np.arange(design.inputs.shape[1]) > 0
     fit = solve_moments(design, moments, weights, ridge, penalise, config.psd_tolerance)

@@ -100,11 +100,38 @@ def prepare_design(inputs: Array, targets: Array) -> Design:
     return Design(inputs, centred, mean, features)
 
 
-def weighted_moments(design: Design, weights: Array, second: bool = True) -> Moments:
+#: Samples are left out of the moment GEMM only if at least this share of them is negligible:
+#: below it, the two gathers cost more than the GEMM saves.
+SKIP_MIN_SHARE = 0.1
+
+
+def negligible_columns(weights: Array, row_sums: Array, floor: float) -> np.ndarray | None:
+    """The samples (n,) bool to keep in a weighted sum over the columns of weights (Q, n): those
+    whose weight exceeds ``floor`` times the smallest row sum in some row; None (keep all) if
+    ``floor`` is 0 or fewer than ``SKIP_MIN_SHARE`` of the samples would be left out. On the hole
+    task the colliding episodes (return -100; 20-36 % of the memory) carry weights below 1e-38
+    in every row of the locally weighted learners' fit weights, the others above 1e-10
+    [measured]."""
+    if not floor > 0:
+        return None
+    keep = weights.max(axis=0) > floor * row_sums.min()
+    if keep.size - np.count_nonzero(keep) < SKIP_MIN_SHARE * keep.size:
+        return None
+    return keep
+
+
+def weighted_moments(
+    design: Design, weights: Array, second: bool = True, column_floor: float = 0.0
+) -> Moments:
     """Moments of the design under each row of weights (Q, n) (non-negative, any positive sum);
     with ``second=False`` only G and B, the moments the mean needs (``Moments.second`` is then
     None), from the leading columns of ``design.features``: the same GEMM columns as with
-    ``second=True``, so the mean is the same (``tests/test_memory.py`` checks it bit for bit)."""
+    ``second=True``, so the mean is the same (``tests/test_memory.py`` checks it bit for bit).
+
+    ``column_floor`` > 0 leaves the samples out of the GEMM whose weight is at most
+    ``column_floor`` times the smallest row sum in every row (``negligible_columns``), when they
+    are at least ``SKIP_MIN_SHARE`` of the memory: each normalised moment then changes by at most
+    (samples left out) * column_floor * max_i |features_i| (docs/algorithms.md#sec-8.2)."""
     weights = np.asarray(weights, dtype=np.float64)
     n, k = design.inputs.shape
     if weights.ndim != 2 or weights.shape[1] != n:
@@ -118,6 +145,9 @@ def weighted_moments(design: Design, weights: Array, second: bool = True) -> Mom
     split = k * k + k * width
     # Moments are linear in the weights: normalise the (Q, F) result, not the (Q, n) weights.
     features = design.features if second else design.features[:, :split]
+    keep = negligible_columns(weights, row_sums, column_floor)
+    if keep is not None:
+        weights, features = np.compress(keep, weights, axis=1), features[keep]
     moments = (weights @ features) / row_sums[:, None]
     return Moments(
         gram=moments[:, : k * k].reshape(q, k, k),
