@@ -162,3 +162,23 @@ def flush_tiny(weights: Array, floor: float = TINY_WEIGHT) -> Array:
     in place. A multiplication by the mask, ~3x faster than a masked assignment when many entries
     are flushed (measured on 600 x 3000)."""
     return np.multiply(weights, weights >= floor, out=weights)
+
+
+#: Samples are left out of a weighted sum (the moment GEMM, the local duals) only if at least
+#: this share of them is negligible: below it, the gathers cost more than the products save.
+SKIP_MIN_SHARE = 0.1
+
+
+def negligible_columns(weights: Array, row_sums: Array, floor: float) -> np.ndarray | None:
+    """The samples (n,) bool to keep in a weighted sum over the columns of weights (Q, n): those
+    whose weight exceeds ``floor`` times the smallest row sum in some row; None (keep all) if
+    ``floor`` is 0 or fewer than ``SKIP_MIN_SHARE`` of the samples would be left out. On the hole
+    task the colliding episodes (return -100; 20-36 % of the memory) carry weights below 1e-38
+    in every row of the locally weighted learners' fit weights, the others above 1e-10
+    [measured]."""
+    if not floor > 0:
+        return None
+    keep = weights.max(axis=0) > floor * row_sums.min()
+    if keep.size - np.count_nonzero(keep) < SKIP_MIN_SHARE * keep.size:
+        return None
+    return keep

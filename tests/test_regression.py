@@ -8,12 +8,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from npss.fitting.regression import (
-    negligible_columns,
     prepare_design,
     solve_moments,
     weighted_linear_gaussian,
     weighted_moments,
 )
+from npss.numerics import negligible_columns
 
 
 def problem(seed: int, n: int = 40, k: int = 3, d: int = 4, q: int = 5, offset: float = 0.0):

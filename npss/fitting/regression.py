@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from npss.numerics import packed_products, unpack
+from npss.numerics import negligible_columns, packed_products, unpack
 from npss.samples import Array
 
 #: Default (not from the paper), docs/algorithms.md#sec-10 "S PSD check": relative tolerance on
@@ -100,26 +100,6 @@ def prepare_design(inputs: Array, targets: Array) -> Design:
     return Design(inputs, centred, mean, features)
 
 
-#: Samples are left out of the moment GEMM only if at least this share of them is negligible:
-#: below it, the two gathers cost more than the GEMM saves.
-SKIP_MIN_SHARE = 0.1
-
-
-def negligible_columns(weights: Array, row_sums: Array, floor: float) -> np.ndarray | None:
-    """The samples (n,) bool to keep in a weighted sum over the columns of weights (Q, n): those
-    whose weight exceeds ``floor`` times the smallest row sum in some row; None (keep all) if
-    ``floor`` is 0 or fewer than ``SKIP_MIN_SHARE`` of the samples would be left out. On the hole
-    task the colliding episodes (return -100; 20-36 % of the memory) carry weights below 1e-38
-    in every row of the locally weighted learners' fit weights, the others above 1e-10
-    [measured]."""
-    if not floor > 0:
-        return None
-    keep = weights.max(axis=0) > floor * row_sums.min()
-    if keep.size - np.count_nonzero(keep) < SKIP_MIN_SHARE * keep.size:
-        return None
-    return keep
-
-
 def weighted_moments(
     design: Design, weights: Array, second: bool = True, column_floor: float = 0.0
 ) -> Moments:
@@ -129,9 +109,10 @@ def weighted_moments(
     ``second=True``, so the mean is the same (``tests/test_memory.py`` checks it bit for bit).
 
     ``column_floor`` > 0 leaves the samples out of the GEMM whose weight is at most
-    ``column_floor`` times the smallest row sum in every row (``negligible_columns``), when they
-    are at least ``SKIP_MIN_SHARE`` of the memory: each normalised moment then changes by at most
-    (samples left out) * column_floor * max_i |features_i| (docs/algorithms.md#sec-8.2)."""
+    ``column_floor`` times the smallest row sum in every row (``npss.numerics.
+    negligible_columns``), when they are at least ``SKIP_MIN_SHARE`` of the memory: each
+    normalised moment then changes by at most (samples left out) * column_floor *
+    max_i |features_i| (docs/algorithms.md#sec-8.2)."""
     weights = np.asarray(weights, dtype=np.float64)
     n, k = design.inputs.shape
     if weights.ndim != 2 or weights.shape[1] != n:
