@@ -210,3 +210,63 @@ def test_weights_are_invariant_to_a_return_shift(seed: int, shift: float) -> Non
 def test_config_validation_names_the_key(key: str, value: float) -> None:
     with pytest.raises(ValueError, match=f"learner.{key}"):
         LocalDualConfig(**{key: value})
+
+
+
+def colliding_problem(cliff: float, seed: int = 11, n: int = 900):
+    """A hole-like memory: 30 % of the returns at a cliff below the others (at -100, as the hole
+    task's collisions, the duals' weights of those samples are < 1e-100 in every query at the
+    solution; at -10, ~1e-16)."""
+    rng = np.random.default_rng(seed)
+    contexts = rng.uniform(size=(n, 3))
+    raw = np.sin(3 * contexts[:, 0]) + 0.3 * rng.normal(size=n)
+    raw[rng.uniform(size=n) < 0.3] = cliff
+    returns, _ = standardise_returns(raw)
+    queries = rng.uniform(size=(40, 3))
+    locality = adaptive_locality(queries, contexts, LocalityConfig(), 120)
+    kernel = GaussianLocality(queries - contexts.mean(axis=0), locality.bandwidth,
+                              locality.log_normaliser)
+    return locality, returns, linear_features(contexts), kernel, raw == cliff
+
+
+@pytest.mark.parametrize(("cliff", "floor", "scale", "solves", "closed"), [
+    (-100.0, 1e-30, 1.3, 1, True), (-100.0, 1e-30, 0.2, 1, True), (-100.0, 1e-14, 1.3, 1, True),
+    (-100.0, 1e-30, 1.3, 1, False),  # log q as an array, not in closed form
+    (-10.0, 1e-30, 0.2, 2, True),  # negligible at the small start eta, not at the end: again
+    (-10.0, 1e-30, 0.2, 2, False),
+    (-10.0, 1e-30, 1.3, 1, True),  # not negligible at the start: nothing left out
+])
+def test_screened_samples_give_the_same_duals(
+    monkeypatch, cliff: float, floor: float, scale: float, solves: int, closed: bool
+) -> None:
+    """Samples negligible at the start point are left out of the Newton iterations
+    (``dual_screen_floor``); rows where one exceeds the floor at the end are solved again with
+    every sample. Either way the duals equal the unscreened ones to the Newton tolerance, and
+    every left-out weight is below the floor in the unscreened solution."""
+    from npss.weighting import local_duals
+
+    locality, returns, phi, kernel, low = colliding_problem(cliff)
+    kernel = kernel if closed else None
+    eps = capped_epsilon(1.0, locality.ess)
+    plain_config = LocalDualConfig(dual_screen_floor=0.0)
+    cold = solve_local_duals(locality.log_q, returns, phi, eps, plain_config, q=locality.q,
+                             kernel=kernel)
+    start = np.concatenate([scale * cold.eta[:, None], cold.nu], axis=1)
+    plain = solve_local_duals(locality.log_q, returns, phi, eps, plain_config, q=locality.q,
+                              start=start, kernel=kernel)
+    calls = []
+    solve = local_duals._solve
+    monkeypatch.setattr(local_duals, "_solve", lambda *a, **k: calls.append(k) or solve(*a, **k))
+    screened = solve_local_duals(locality.log_q, returns, phi, eps,
+                                 LocalDualConfig(dual_screen_floor=floor), q=locality.q,
+                                 start=start, kernel=kernel)
+    assert len(calls) == solves
+    assert plain.converged.all() and screened.converged.all()
+    np.testing.assert_allclose(screened.eta, plain.eta, rtol=1e-6)
+    np.testing.assert_allclose(screened.nu, plain.nu, atol=1e-7)
+    np.testing.assert_allclose(screened.weights, plain.weights, rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(screened.kl, eps, atol=1e-7)
+    left_out = screened.weights == 0
+    if cliff == -100.0:
+        assert left_out[:, low].all()
+    assert plain.weights[left_out].max(initial=0.0) <= floor
