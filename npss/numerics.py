@@ -124,12 +124,13 @@ def pack(matrices: Array) -> Array:
     return packed
 
 
-def packed_products(vectors: Array) -> Array:
+def packed_products(vectors: Array, out: Array | None = None) -> Array:
     """Packed outer products v v^T of the rows of ``vectors`` (m, d) -> (m, d (d + 1) / 2) in the
     order of ``packed_indices``, one row block at a time (3.6 ms instead of 11 ms for two np.take
-    gathers and a product at m = 3000, d = 31; measured, the same numbers)."""
+    gathers and a product at m = 3000, d = 31; measured, the same numbers); written into ``out``
+    (m, d (d + 1) / 2) if given (e.g. a column block of a wider array)."""
     m, d = vectors.shape
-    packed = np.empty((m, d * (d + 1) // 2))
+    packed = np.empty((m, d * (d + 1) // 2)) if out is None else out
     start = 0
     for i in range(d):
         np.multiply(vectors[:, i:i + 1], vectors[:, i:], out=packed[:, start:start + d - i])
