@@ -135,3 +135,28 @@ def test_reweight_survives_global_weights_that_underflow_in_the_neighbourhood() 
 def test_config_validation_names_the_key(key: str, value: float) -> None:
     with pytest.raises(ValueError, match=f"learner.{key}"):
         LocalityConfig(**{key: value})
+
+
+def test_one_gemm_locality_matches_logsumexp_tightly_with_shifted_rows() -> None:
+    """The locality's log weights come from one GEMM of row coefficients and are normalised
+    without a shift where the row sum allows it (``SHIFT_FREE_TOTAL``); far queries in the same
+    batch take the logsumexp path. Both agree with cdist + logsumexp to 1e-13 (log q, the log
+    normalisers, relative to the largest |log w|) and 1e-12 (q, relative, near rows), with
+    widened rows among them."""
+    rng = np.random.default_rng(5)
+    contexts = rng.uniform(size=(2000, 3))
+    queries = np.r_[rng.uniform(size=(40, 3)), [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]],
+                    [[40.0, 40.0, 40.0], [-30.0, 0.5, 0.5]]]  # corners widen, the last 2 shift
+    result = adaptive_locality(queries, contexts, LocalityConfig(), min_ess=120.0)
+    assert result.widenings[40:42].min() > 0
+    log_w = -0.5 * cdist(queries, contexts, "sqeuclidean") / result.bandwidth[:, None] ** 2
+    assert np.exp(log_w[42:]).sum() < 1e-10 < np.exp(log_w[:42]).sum(axis=1).min()
+    expected = log_w - logsumexp(log_w, axis=1, keepdims=True)
+    np.testing.assert_allclose(result.log_q, expected, rtol=0, atol=1e-13 * np.abs(log_w).max())
+    np.testing.assert_allclose(result.q[:42], np.exp(expected[:42]), rtol=1e-12, atol=1e-300)
+    # far rows: |log w| ~ 1e4, so log q carries ~1e-12 absolute, as with any logsumexp
+    np.testing.assert_allclose(result.q[42:], np.exp(expected[42:]), rtol=1e-9, atol=1e-300)
+    np.testing.assert_allclose(result.log_normaliser, logsumexp(log_w, axis=1), rtol=1e-13)
+    np.testing.assert_allclose(result.q.sum(axis=1), 1.0, rtol=1e-14)
+    np.testing.assert_allclose(result.ess, 1.0 / np.sum(np.exp(expected) ** 2, axis=1),
+                               rtol=1e-12)

@@ -8,8 +8,10 @@ usual choice in locally weighted regression (Atkeson, paper ref. 9)::
     log w_ji = -1/2 ||c^_i - c^*_j||^2 / h_j^2,   log q_ji = log w_ji - logsumexp_i(log w_ji)
     ESS_q,j  = 1 / sum_i q_ji^2
 
-for all Q queries at once: the squared distances are one GEMM expansion (Q, n), everything stays in
-the log domain so that far queries, whose raw w all underflow, still get a normalised q. The
+for all Q queries at once: log w is one GEMM expansion (Q, n) of row coefficients (the bandwidth
+folded in) with a per-sample basis; rows are normalised without a shift where their sum allows
+it, and far queries, whose raw w all underflow, go through the log domain (logsumexp with the row
+maximum), so they still get a normalised q. The
 bandwidth h_j adapts per query (docs/algorithms.md#sec-6.3): start at h0, widen by a factor while
 ESS_q,j is below its target (at most a few times, h <= h_max); only the rows that widen are
 renormalised.
@@ -115,10 +117,54 @@ def normalise_log_weights(log_w: Array) -> tuple[Array, Array, Array]:
     return _normalise_in_place(np.array(log_w, dtype=np.float64))[:3]
 
 
-def _gaussian(distances: Array, bandwidth: Array) -> tuple[Array, Array, Array, Array]:
-    """Normalised Gaussian locality for squared distances (m, n) and bandwidths (m,), and its log
-    normalisers (m,)."""
-    return _normalise_in_place(distances * (-0.5 / bandwidth[:, None] ** 2))
+#: A row of exp(log w) (log w <= 0, no shift) whose sum is at least this is normalised as it is:
+#: its largest log weight is then >= log(1e-10 / n), so no entry within ~670 nats of the row's
+#: maximum underflows. Rows below it are shifted by their maximum first, as logsumexp does.
+SHIFT_FREE_TOTAL = 1e-10
+
+
+def _gaussian_basis(contexts: Array, centre: Array) -> Array:
+    """The per-sample basis [c_i - c0, 1, ||c_i - c0||^2] (n, d + 2) of ``_gaussian``."""
+    b = contexts - centre
+    return np.concatenate([b, np.ones((b.shape[0], 1)), np.einsum("ij,ij->i", b, b)[:, None]],
+                          axis=1)
+
+
+def _gaussian(
+    queries: Array, basis: Array, centre: Array, bandwidth: Array
+) -> tuple[Array, Array, Array, Array]:
+    """Normalised Gaussian locality of queries (m, d) with bandwidths (m,) over the samples of
+    ``basis`` (``_gaussian_basis``), and its log normalisers (m,).
+
+    log w_ji = -||c_i - c*_j||^2 / (2 h_j^2) is one GEMM, d + 2 deep, of the row coefficients
+    [a_j / h_j^2, -||a_j||^2 / (2 h_j^2), -1 / (2 h_j^2)] (a_j = c*_j - c0, inputs centred on
+    the memory mean c0 so that the expansion's cancellation stays small) with the basis, clipped at
+    0; then q = exp(log w) / sum without shifting by the row maximum where that is safe
+    (``SHIFT_FREE_TOTAL``). That is 5 passes over the (m, n) array fewer than the distances, a
+    scaled copy and the shift (docs/algorithms.md#sec-8.2); the same q to ~1e-14 (relative)."""
+    a = queries - centre
+    inverse = 1.0 / bandwidth**2
+    coefficients = np.concatenate([a * inverse[:, None],
+                                   (-0.5 * inverse * np.einsum("ij,ij->i", a, a))[:, None],
+                                   -0.5 * inverse[:, None]], axis=1)
+    with blas_threads(1):  # d + 2 deep: one thread (see squared_distances)
+        log_w = coefficients @ basis.T
+    np.minimum(log_w, 0.0, out=log_w)
+    with np.errstate(under="ignore"):
+        q = np.exp(log_w)
+    total = q.sum(axis=1)
+    shifted = np.flatnonzero(~(total >= SHIFT_FREE_TOTAL))
+    if shifted.size:  # far queries: logsumexp with the row maximum (log_w[shifted] is a copy)
+        redone = _normalise_in_place(log_w[shifted])
+        total[shifted] = 1.0
+    q /= total[:, None]
+    log_total = np.log(total)
+    log_w -= log_total[:, None]
+    with np.errstate(divide="ignore"):  # the shifted rows are still 0 here
+        ess = 1.0 / np.einsum("ij,ij->i", q, q)
+    if shifted.size:
+        log_w[shifted], q[shifted], ess[shifted], log_total[shifted] = redone
+    return log_w, q, ess, log_total
 
 
 def adaptive_locality(
@@ -127,10 +173,12 @@ def adaptive_locality(
     """Locality of box-normalised queries (Q, d_c) over box-normalised contexts (n, d_c), with the
     bandwidth widened per query until ESS_q >= min_ess (docs/algorithms.md#sec-6.3), when adaptation
     is on."""
-    distances = squared_distances(queries, contexts)
+    queries = np.asarray(queries, dtype=np.float64)
+    centre = contexts.mean(axis=0)
+    basis = _gaussian_basis(contexts, centre)
     bandwidth = np.full(queries.shape[0], float(config.bandwidth))
     widenings = np.zeros(queries.shape[0], dtype=np.int64)
-    log_q, q, ess, log_normaliser = _gaussian(distances, bandwidth)
+    log_q, q, ess, log_normaliser = _gaussian(queries, basis, centre, bandwidth)
     steps = int(config.bandwidth_max_widenings) if config.adapt_bandwidth else 0
     for _ in range(steps):  # at most a handful of passes, each over the failing rows only
         rows = np.flatnonzero((ess < min_ess) & (bandwidth < config.bandwidth_max))
@@ -139,10 +187,9 @@ def adaptive_locality(
         bandwidth[rows] = np.minimum(bandwidth[rows] * config.bandwidth_growth,
                                      config.bandwidth_max)
         widenings[rows] += 1
-        log_q[rows], q[rows], ess[rows], log_normaliser[rows] = _gaussian(distances[rows],
-                                                                          bandwidth[rows])
-    return Locality(log_q, q, ess, bandwidth, widenings, np.asarray(queries, dtype=np.float64),
-                    log_normaliser)
+        log_q[rows], q[rows], ess[rows], log_normaliser[rows] = _gaussian(
+            queries[rows], basis, centre, bandwidth[rows])
+    return Locality(log_q, q, ess, bandwidth, widenings, queries, log_normaliser)
 
 
 #: Default (not from the paper): rows of q * d summing below this are redone in the log domain.
