@@ -432,7 +432,7 @@ def _solve(
         it.totals = it.weights.sum(axis=1)
         iterations = _newton(it, problem.columns(keep), phi_hat, epsilon, config)
         weights = np.zeros((x.shape[0], keep.size))
-        weights[:, keep] = it.weights / it.totals[:, None]
+        weights[:, np.flatnonzero(keep)] = it.weights / it.totals[:, None]  # faster than a mask
         redo = _above_floor(problem.columns(~keep), it, float(config.dual_screen_floor))
         if redo.size:
             again = _solve(problem.rows(redo), phi_hat[redo], epsilon[redo], config,
