@@ -165,7 +165,7 @@ def flush_tiny(weights: Array, floor: float = TINY_WEIGHT) -> Array:
     return np.multiply(weights, weights >= floor, out=weights)
 
 
-#: Samples are left out of a weighted sum (the moment GEMM, the local duals) only if at least
+#: Samples are left out of a weighted sum (the moment GEMM of the local fit) only if at least
 #: this share of them is negligible: below it, the gathers cost more than the products save.
 SKIP_MIN_SHARE = 0.1
 

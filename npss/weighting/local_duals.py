@@ -24,14 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from npss.numerics import (
-    EXP_FLOOR,
-    blas_threads,
-    flush_tiny,
-    negligible_columns,
-    packed_indices,
-    packed_products,
-)
+from npss.numerics import EXP_FLOOR, blas_threads, flush_tiny, packed_indices, packed_products
 from npss.preprocessing import RETURN_TRANSFORMS
 from npss.samples import Array
 from npss.weighting.locality import squared_distances
@@ -87,18 +80,6 @@ class LocalDualConfig:
     """Monotone transform of the returns before they are standardised for the dual: "none",
     "rank" or "clip" (``npss.preprocessing.transform_returns``). Default (not from the paper):
     see docs/ablations.md for the measured effect of the hole task's -100 collision cliff."""
-    dual_screen_floor: float = 1e-30
-    """Samples whose weight is at most this (of the row sum) in every query at the start point
-    are left out of the Newton iterations, if at least 10 % of the memory is (0: every sample
-    enters). At the solution each left-out weight is checked to lie below the floor again; a
-    query where one does not is solved once more with every sample from where it stopped, so
-    every left-out weight of the result is <= dual_screen_floor and is set to 0: the gradient
-    changes by at most (samples left out) x floor x max|z| (docs/algorithms.md#sec-8.2).
-    Default (not from the paper): the hole task's colliding episodes (return -100, 20-36 % of
-    the memory) have p < 1e-38 in every query; measured on a hole memory after 20 iterations
-    (n = 3000, 36 % collisions), the 600 warm-started duals took 67 ms instead of 77 ms (medians
-    of 7, interleaved; the cold-started seeds leave nothing out), eta agreeing to 1e-7
-    (relative) and the weights to 1.4e-8, the Newton tolerance's level (tested)."""
     dual_threads: int = 1
     """BLAS threads while solving the local duals (0: the BLAS default). Default (not from the
     paper): their GEMMs are thin (k = 1 + d_c) and the time goes to elementwise exp; measured on
@@ -109,9 +90,6 @@ class LocalDualConfig:
         for key in ("epsilon", "eta0", "eta_min", "newton_tol"):
             if not float(getattr(self, key)) > 0:
                 raise ValueError(f"learner.{key} must be > 0, got {getattr(self, key)}")
-        if not float(self.dual_screen_floor) >= 0:
-            raise ValueError(
-                f"learner.dual_screen_floor must be >= 0, got {self.dual_screen_floor}")
         if not self.eta_min < self.eta0 < self.eta_max:
             raise ValueError(
                 f"learner.eta0 must lie in (eta_min, eta_max) = ({self.eta_min}, {self.eta_max}),"
@@ -201,19 +179,6 @@ class _Problem:
         coefficients[:, 1:-1] += kernel[:, :-1]
         return coefficients @ self.basis.T, self.shift if rows is None else self.shift[rows]
 
-    def columns(self, keep: np.ndarray) -> _Problem:
-        """The same duals over the samples ``keep`` (n,) bool only."""
-        return _Problem(self.z[keep], self.z_moments[keep],
-                        None if self.log_q is None else np.compress(keep, self.log_q, axis=1),
-                        None if self.basis is None else self.basis[keep], self.kernel, self.shift)
-
-    def rows(self, rows: np.ndarray) -> _Problem:
-        """The duals of the queries ``rows`` only."""
-        return _Problem(self.z, self.z_moments,
-                        None if self.log_q is None else self.log_q[rows], self.basis,
-                        None if self.kernel is None else self.kernel[rows],
-                        None if self.shift is None else self.shift[rows])
-
 
 def _problem(
     returns: Array, features: Array, log_q: Array | None, kernel: GaussianLocality | None = None
@@ -234,9 +199,8 @@ def _evaluate(
     x: Array, rows: np.ndarray | None, problem: _Problem, phi_hat: Array, eps: Array
 ) -> tuple:
     """Dual value (m,), gradient (m, k), Hessian (m, k, k), unnormalised weights
-    q exp(delta / eta - peak) (m, n), their row sums (m,), KL (m,) and the log partition
-    log sum_i q_i exp(delta_i / eta) (m,) at x = [eta, nu] (m, k) for the ``rows`` of the problem
-    (None: all; phi_hat and eps are those rows'); k = 1 + d_c."""
+    q exp(delta / eta - peak) (m, n), their row sums (m,) and KL (m,) at x = [eta, nu] (m, k)
+    for the ``rows`` of the problem (None: all; phi_hat and eps are those rows'); k = 1 + d_c."""
     eta, nu = x[:, 0], x[:, 1:]
     direction = np.concatenate([np.ones((x.shape[0], 1)), -nu], axis=1)  # delta = direction . z
     ell, shift = problem.exponents(rows, direction / eta[:, None])
@@ -263,7 +227,7 @@ def _evaluate(
     hess[:, 0, 0] = var_delta / eta**3
     hess[:, 0, 1:] = hess[:, 1:, 0] = cov_delta_z[:, 1:] / eta[:, None] ** 2
     hess[:, 1:, 1:] = cov_z[:, 1:, 1:] / eta[:, None, None]
-    return value, grad, hess, ell, total, kl, log_partition
+    return value, grad, hess, ell, total, kl
 
 
 def _newton_direction(grad: Array, hess: Array) -> Array:
@@ -293,8 +257,7 @@ def _max_step(eta: Array, step_eta: Array, config: LocalDualConfig) -> Array:
 @dataclass
 class _Iterates:
     """The Newton iterates x = [eta, nu] (Q, k) of all duals and their evaluations, updated in
-    place row by row: value, grad, hess, unnormalised weights, their row sums, KL, log
-    partition."""
+    place row by row: value, grad, hess, unnormalised weights, their row sums, KL."""
 
     x: Array
     value: Array
@@ -303,10 +266,9 @@ class _Iterates:
     weights: Array
     totals: Array
     kl: Array
-    log_partition: Array
 
     def accept(self, rows: np.ndarray, trial: Array, evaluation: tuple, ok: np.ndarray) -> None:
-        names = ("x", "value", "grad", "hess", "weights", "totals", "kl", "log_partition")
+        names = ("x", "value", "grad", "hess", "weights", "totals", "kl")
         if ok.all() and rows.size == self.x.shape[0]:  # every row moved: take the new arrays
             for name, new in zip(names, (trial, *evaluation), strict=True):
                 setattr(self, name, new)
@@ -387,13 +349,14 @@ def warm_starts(queries: Array, seeds: Array, solution: LocalDualSolution) -> Ar
     return np.concatenate([solution.eta[nearest, None], solution.nu[nearest]], axis=1)
 
 
-def _newton(
-    it: _Iterates, problem: _Problem, phi_hat: Array, epsilon: Array, config: LocalDualConfig
-) -> np.ndarray:
-    """Damped Newton steps on every row of ``it`` until each converged or stalled (in place);
-    returns the Newton iterations per row."""
-    iterations = np.zeros(it.x.shape[0], dtype=np.int64)
-    stalled = np.zeros(it.x.shape[0], dtype=bool)
+def _solve(
+    problem: _Problem, phi_hat: Array, epsilon: Array, config: LocalDualConfig, x: Array
+) -> LocalDualSolution:
+    """The damped Newton method for every row of the problem from x = [eta, nu] (m, k)."""
+    epsilon = np.asarray(epsilon, dtype=np.float64)
+    it = _Iterates(x, *_evaluate(x, None, problem, phi_hat, epsilon))
+    iterations = np.zeros(x.shape[0], dtype=np.int64)
+    stalled = np.zeros(x.shape[0], dtype=bool)
     for _ in range(int(config.newton_max_iter)):
         rows = np.flatnonzero((np.linalg.norm(it.grad, axis=1) >= config.newton_tol) & ~stalled)
         if rows.size == 0:
@@ -401,54 +364,10 @@ def _newton(
         iterations[rows] += 1
         step = _newton_direction(it.grad[rows], it.hess[rows])
         stalled[_armijo(it, rows, step, problem, phi_hat, epsilon, config)] = True
-    return iterations
-
-
-def _above_floor(left_out: _Problem, it: _Iterates, floor: float) -> np.ndarray:
-    """The rows (indices) in which some left-out sample's weight p_ji = q_ji exp(delta_i / eta)
-    / sum_k q_jk exp(delta_k / eta) at the current iterate exceeds ``floor`` (no exp: the
-    largest log weight of each row against log floor)."""
-    direction = np.concatenate([np.ones((it.x.shape[0], 1)), -it.x[:, 1:]], axis=1)
-    ell, shift = left_out.exponents(None, direction / it.x[:, :1])
-    log_largest = ell.max(axis=1) - it.log_partition
-    if shift is not None:
-        log_largest += shift
-    return np.flatnonzero(~(log_largest <= np.log(floor)))
-
-
-def _solve(
-    problem: _Problem, phi_hat: Array, epsilon: Array, config: LocalDualConfig, x: Array,
-    screen: bool = True,
-) -> LocalDualSolution:
-    """The damped Newton method for every row of the problem from x = [eta, nu] (m, k). With
-    ``screen`` (and ``config.dual_screen_floor`` > 0), samples negligible in every row at x are
-    left out of the iterations (``LocalDualConfig.dual_screen_floor``): rows in which one of them
-    exceeds the floor at the end are solved once more with every sample."""
-    epsilon = np.asarray(epsilon, dtype=np.float64)
-    it = _Iterates(x, *_evaluate(x, None, problem, phi_hat, epsilon))
-    keep = negligible_columns(it.weights, it.totals, config.dual_screen_floor) if screen else None
-    if keep is not None:  # the first evaluation's sums differ from the kept ones by < floor
-        it.weights = np.compress(keep, it.weights, axis=1)
-        it.totals = it.weights.sum(axis=1)
-        iterations = _newton(it, problem.columns(keep), phi_hat, epsilon, config)
-        weights = np.zeros((x.shape[0], keep.size))
-        weights[:, np.flatnonzero(keep)] = it.weights / it.totals[:, None]  # faster than a mask
-        redo = _above_floor(problem.columns(~keep), it, float(config.dual_screen_floor))
-        if redo.size:
-            again = _solve(problem.rows(redo), phi_hat[redo], epsilon[redo], config,
-                           it.x[redo], screen=False)
-            it.x[redo] = np.concatenate([again.eta[:, None], again.nu], axis=1)
-            it.kl[redo], weights[redo] = again.kl, again.weights
-            iterations[redo] += again.iterations
-        grad_norm = np.linalg.norm(it.grad, axis=1)
-        if redo.size:
-            grad_norm[redo] = again.grad_norm
-    else:
-        iterations = _newton(it, problem, phi_hat, epsilon, config)
-        grad_norm = np.linalg.norm(it.grad, axis=1)
-        weights = it.weights
-        weights /= it.totals[:, None]  # the solver's own array: normalise in place
+    grad_norm = np.linalg.norm(it.grad, axis=1)
     eta = it.x[:, 0]
+    weights = it.weights
+    weights /= it.totals[:, None]  # the solver's own array: normalise in place
     return LocalDualSolution(
         eta=eta,
         nu=it.x[:, 1:],
