@@ -166,15 +166,18 @@ def flush_tiny(weights: Array, floor: float = TINY_WEIGHT) -> Array:
 
 
 #: Samples are left out of a weighted sum (the moment GEMM of the local fit) only if at least
-#: this share of them is negligible: below it, the gathers cost more than the products save.
-SKIP_MIN_SHARE = 0.1
+#: this share of them is negligible: below it, the mask, the two gathers and the copy cost about
+#: what the smaller GEMM saves. Measured in the learners' ask on hole memories (15 interleaved
+#: asks per case, floor on vs off): -8 to -11 ms of ~115 ms fitting at 36 % negligible samples,
+#: -3 to -6 ms at 25-30 %, and -6 to +7 ms (noise level, one loss of 2-5 ms) at 20 %.
+SKIP_MIN_SHARE = 0.25
 
 
 def negligible_columns(weights: Array, row_sums: Array, floor: float) -> np.ndarray | None:
     """The samples (n,) bool to keep in a weighted sum over the columns of weights (Q, n): those
     whose weight exceeds ``floor`` times the smallest row sum in some row; None (keep all) if
     ``floor`` is 0 or fewer than ``SKIP_MIN_SHARE`` of the samples would be left out. On the hole
-    task the colliding episodes (return -100; 20-36 % of the memory) carry weights below 1e-38
+    task the colliding episodes (return -100; 20-41 % of the memory) carry weights below 1e-38
     in every row of the locally weighted learners' fit weights, the others above 1e-10
     [measured]."""
     if not floor > 0:

@@ -190,6 +190,6 @@ def test_negligible_columns_leave_the_moments_unchanged_within_their_bound() -> 
     assert negligible_columns(weights, weights.sum(axis=1), 0.0) is None
     assert negligible_columns(weights, weights.sum(axis=1), 1e-50) is None  # nothing that small
     few = weights.copy()
-    few[:, 10:35] = weights[:, 40:41]  # only 2 of 60 samples left below the floor: below 10 %
+    few[:, 10:35] = weights[:, 40:41]  # only 2 of 60 samples left below the floor: below 25 %
     few[:, 10:12] *= 1e-40
     assert negligible_columns(few, few.sum(axis=1), 1e-30) is None

@@ -127,12 +127,13 @@ class LocalFitConfig:
     collapsing others. Default (not from the paper), docs/ablations.md."""
     moment_weight_floor: float = 1e-30
     """Samples whose fit weight is at most this times the row sum in every query are left out
-    of the moment GEMM of steps 3-4 (0: every sample enters; ``npss.fitting.regression.
-    negligible_columns``). Each normalised moment changes by at most (samples left out) x
-    moment_weight_floor x the largest per-sample product, far below float64 rounding at 1e-30.
-    Default (not from the paper): on the hole task the colliding episodes (20-36 % of the memory)
-    have weights below 1e-38 in every query, the others above 1e-10, and the moment GEMM of
-    600 queries at n = 3000 took 29 ms instead of 40 ms (docs/algorithms.md#sec-8.2)."""
+    of the moment GEMM of steps 3-4 when they are at least a quarter of the memory (0: every
+    sample enters; ``npss.numerics.negligible_columns``, ``SKIP_MIN_SHARE``). Each normalised
+    moment changes by at most (samples left out) x moment_weight_floor x the largest per-sample
+    product, far below float64 rounding at 1e-30. Default (not from the paper): on the hole task
+    the colliding episodes (20-41 % of the memory) have weights below 1e-38 in every query, the
+    others above 1e-10; at 36 % the moment GEMM of 600 queries at n = 3000 took 31 ms instead of
+    41 ms and the fitting step of an ask 8-11 ms less (docs/algorithms.md#sec-8.2)."""
     fit_threads: int = 1
     """BLAS threads of the local fit (0: the BLAS default). Default (not from the paper):
     measured on this 2-core machine, 2 threads made the memory learner's ask ~10 % faster when
