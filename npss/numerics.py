@@ -124,12 +124,13 @@ def pack(matrices: Array) -> Array:
     return packed
 
 
-def packed_products(vectors: Array) -> Array:
+def packed_products(vectors: Array, out: Array | None = None) -> Array:
     """Packed outer products v v^T of the rows of ``vectors`` (m, d) -> (m, d (d + 1) / 2) in the
     order of ``packed_indices``, one row block at a time (3.6 ms instead of 11 ms for two np.take
-    gathers and a product at m = 3000, d = 31; measured, the same numbers)."""
+    gathers and a product at m = 3000, d = 31; measured, the same numbers); written into ``out``
+    (m, d (d + 1) / 2) if given (e.g. a column block of a wider array)."""
     m, d = vectors.shape
-    packed = np.empty((m, d * (d + 1) // 2))
+    packed = np.empty((m, d * (d + 1) // 2)) if out is None else out
     start = 0
     for i in range(d):
         np.multiply(vectors[:, i:i + 1], vectors[:, i:], out=packed[:, start:start + d - i])
@@ -162,3 +163,26 @@ def flush_tiny(weights: Array, floor: float = TINY_WEIGHT) -> Array:
     in place. A multiplication by the mask, ~3x faster than a masked assignment when many entries
     are flushed (measured on 600 x 3000)."""
     return np.multiply(weights, weights >= floor, out=weights)
+
+
+#: Samples are left out of a weighted sum (the moment GEMM of the local fit) only if at least
+#: this share of them is negligible: below it, the mask, the two gathers and the copy cost about
+#: what the smaller GEMM saves. Measured in the learners' ask on hole memories (15 interleaved
+#: asks per case, floor on vs off): -8 to -11 ms of ~115 ms fitting at 36 % negligible samples,
+#: -3 to -6 ms at 25-30 %, and -6 to +7 ms (noise level, one loss of 2-5 ms) at 20 %.
+SKIP_MIN_SHARE = 0.25
+
+
+def negligible_columns(weights: Array, row_sums: Array, floor: float) -> np.ndarray | None:
+    """The samples (n,) bool to keep in a weighted sum over the columns of weights (Q, n): those
+    whose weight exceeds ``floor`` times the smallest row sum in some row; None (keep all) if
+    ``floor`` is 0 or fewer than ``SKIP_MIN_SHARE`` of the samples would be left out. On the hole
+    task the colliding episodes (return -100; 20-41 % of the memory) carry weights below 1e-38
+    in every row of the locally weighted learners' fit weights, the others above 1e-10
+    [measured]."""
+    if not floor > 0:
+        return None
+    keep = weights.max(axis=0) > floor * row_sums.min()
+    if keep.size - np.count_nonzero(keep) < SKIP_MIN_SHARE * keep.size:
+        return None
+    return keep
