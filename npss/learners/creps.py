@@ -22,7 +22,7 @@ import numpy as np
 
 from npss.fitting.regression import weighted_linear_gaussian
 from npss.learners.base import Learner, Timer
-from npss.numerics import jittered_cholesky
+from npss.numerics import blas_threads, jittered_cholesky
 from npss.preprocessing import box_normalise
 from npss.samples import Array, Samples
 from npss.weighting.global_weighting import GlobalWeighting, GlobalWeightingConfig
@@ -41,6 +41,11 @@ class CREPSConfig(GlobalWeightingConfig):
     covariance_jitter_levels: tuple[float, ...] = (1e-10, 1e-8, 1e-6, 1e-4)
     """delta / (tr(Sigma) / D) tried in turn if Sigma's Cholesky fails; default
     (docs/algorithms.md#sec-9 item 7)."""
+    fit_threads: int = 1
+    """BLAS threads of the policy fit and of ``ask`` (0: the BLAS default). Default 1 (not from
+    the paper): the matrices are small, and a fixed count keeps the numbers the same whatever
+    the launcher (measured: with the BLAS default a standalone run and a joblib worker differed
+    by 1e-14 in the returns of iteration 1)."""
 
     def __post_init__(self) -> None:
         self._validate_global_weighting()
@@ -50,6 +55,9 @@ class CREPSConfig(GlobalWeightingConfig):
         if not levels or not all(float(x) > 0 for x in levels):
             raise ValueError("learner.covariance_jitter_levels must be a non-empty list of values"
                              f" > 0, got {self.covariance_jitter_levels!r}")
+        if not (isinstance(self.fit_threads, int | np.integer) and self.fit_threads >= 0):
+            raise ValueError(f"learner.fit_threads must be an integer >= 0, got "
+                             f"{self.fit_threads!r}")
 
 
 def positive_definite(covariance: Array, levels: tuple[float, ...]) -> tuple[Array, float]:
@@ -90,7 +98,7 @@ class CREPSLearner(Learner):
         cfg = self.config
         with timer("t_weighting"):
             p, diagnostics = self.weighting(samples.contexts, samples.returns)
-        with timer("t_fitting"):
+        with timer("t_fitting"), blas_threads(cfg.fit_threads):
             inputs = self.design(samples.contexts)
             penalise = np.ones(inputs.shape[1], dtype=bool)
             penalise[0] = False
@@ -106,7 +114,8 @@ class CREPSLearner(Learner):
     def _ask(
         self, contexts: Array, rng: np.random.Generator, timer: Timer
     ) -> tuple[Array, Array, dict[str, float]]:
-        means = self.design(contexts) @ self.mean_map
+        with blas_threads(self.config.fit_threads):
+            means = self.design(contexts) @ self.mean_map
         covariances = np.broadcast_to(self.covariance, (means.shape[0], *self.covariance.shape))
         return means, covariances.copy(), {}
 
