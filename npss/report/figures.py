@@ -95,7 +95,7 @@ def returns_figure(
     ):
         plot_curves(ax, curve(df, column), "rollouts", band_k, styles, trials)
         ax.set(title=title, xlabel="rollouts [episodes]", ylabel=ylabel)
-    fig.suptitle(f"{task}: learning curves; {_band_text(band_k, ddof)}")
+    fig.suptitle(f"{task}: learning curves\n{_band_text(band_k, ddof)}")
     return fig
 
 
@@ -148,7 +148,7 @@ def details_figure(
         plot_curves(ax, curves, "rollouts", band_k, styles, trials, log_y=log_y,
                     limits=None if log_y else (0.0, 1.0))
         ax.set(title=title, xlabel="rollouts [episodes]")
-    fig.suptitle(f"{task}: task details; {_band_text(band_k, ddof, log_y=True, rates=True)}")
+    fig.suptitle(f"{task}: task details\n{_band_text(band_k, ddof, log_y=True, rates=True)}")
     return fig
 
 
