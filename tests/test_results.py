@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -50,3 +52,35 @@ def test_report_tables_quote_the_summary(task: str) -> None:
         assert f"| {_g(r.wall_time_s, 5)} |" in times[learner]
         assert r.trials == 5 and r.incomplete_trials == 0 and math.isfinite(r.wall_time_s)
         assert r.final_iteration == {"hole": 500, "cartpole": 100}[task]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("learner", ["eager", "memory", "hybrid", "creps"])
+@pytest.mark.parametrize("task", TASKS)
+def test_curves_reproduce_the_first_iterations(task: str, learner: str) -> None:
+    """A fresh trial 0 with the default configuration (what ``npss-run learner=L task=T
+    trials=1 schedule.iterations=2`` runs) repeats the first iterations of the committed study
+    in results/<task>/curves.csv number for number (timings aside)."""
+    from npss.cli.run import compose_run_config
+    from npss.experiment.config import register_schemas
+    from npss.experiment.trial import run_trial
+
+    register_schemas()
+    curves_path = RESULTS / task / "curves.csv"
+    if not curves_path.exists():
+        pytest.skip(f"{curves_path} not in this checkout")
+    curves = pd.read_csv(curves_path)
+    committed = curves[(curves.learner == learner) & (curves.trial == 0)
+                       & (curves.iteration <= 2)].reset_index(drop=True)
+    assert len(committed) == 3, (task, learner)
+    config = compose_run_config([f"learner={learner}", f"task={task}", "trials=1",
+                                 "schedule.iterations=2"])
+    config = dataclasses.replace(config, log_episodes=False, progress=False)
+    rows = pd.DataFrame([step.row for step in run_trial(config, 0)])
+    for column in committed.columns:
+        if column.startswith("t_") or column in ("task", "learner", "run"):
+            continue
+        np.testing.assert_array_equal(
+            rows[column].to_numpy(dtype=float), committed[column].to_numpy(dtype=float),
+            err_msg=f"{task}/{learner}: {column} differs from results/{task}/curves.csv; "
+                    "rerun the study (results/README.md) if the change is intended")

@@ -1,2 +1,3 @@
 - learner=creps
 - task=cartpole
+- trial_ids=[0]

@@ -1,2 +1,3 @@
 - learner=eager
 - task=cartpole
+- trial_ids=[0]

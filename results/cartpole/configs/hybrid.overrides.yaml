@@ -1,2 +1,3 @@
 - learner=hybrid
 - task=cartpole
+- trial_ids=[0]

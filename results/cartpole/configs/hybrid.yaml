@@ -42,9 +42,14 @@ learner_options:
   - 0.01
   - 0.001
   - 0.0001
-  cv_every: 10
+  cv_every: 25
   cv_folds: 5
   cv_subsample: 1000
+  cv_nystrom_size: 200
+  cv_gtol: 0.0001
+  cv_maxiter: 50
+  cv_race_margin: 0.05
+  cv_race_folds: 2
   feature_penalty: 0.0
   eta_start: 1.0
   eta_bounds:
@@ -55,6 +60,7 @@ learner_options:
   dual_ftol: 1.0e-12
   kl_tolerance: 0.1
   ess_factor: 10.0
+  return_transform: none
   dual_threads: 1
   gamma_per_dim: 0.02
   ridge_scale: 0.0001
@@ -62,6 +68,12 @@ learner_options:
   jitter_scale: 1.0e-10
   psd_tolerance: 1.0e-10
   cecer_bisection_steps: 50
+  entropy_reference: memory
+  entropy_target: covariance
+  entropy_rule: bound
+  entropy_uniform_share: 0.0
+  cecer_max_expansion: 0.0
+  moment_weight_floor: 1.0e-30
   fit_threads: 1
   bandwidth: 0.15
   adapt_bandwidth: true
@@ -77,6 +89,8 @@ schedule:
   eval_contexts: 100
   eval_every: 1
 trials: 5
+trial_ids:
+- 0
 seed: 0
 jobs: 1
 log_episodes: true

@@ -1,2 +1,3 @@
 - learner=memory
 - task=cartpole
+- trial_ids=[0]

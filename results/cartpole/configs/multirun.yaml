@@ -5,42 +5,55 @@ hydra:
     dir: results/sweeps/paper_cartpole
     subdir: ${hydra.job.num}_${task.name}_${learner.name}
   launcher:
-    _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
+    _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
+    n_jobs: -1
+    backend: null
+    prefer: processes
+    require: null
+    verbose: 0
+    timeout: null
+    pre_dispatch: 2*n_jobs
+    batch_size: auto
+    temp_folder: null
+    max_nbytes: null
+    mmap_mode: r
   sweeper:
     _target_: hydra._internal.core_plugins.basic_sweeper.BasicSweeper
     max_batch_size: null
     params: null
   help:
-    app_name: ${hydra.job.name}
-    header: '${hydra.help.app_name} is powered by Hydra.
+    app_name: npss-run
+    header: 'npss-run: one experiment = one learner x one task x one schedule, several
+      seeded trials
+
+      (contextual policy search with eager, memory-based and hybrid non-parametric
+      search).
 
       '
-    footer: 'Powered by Hydra (https://hydra.cc)
+    footer: 'Every learner/task key, its default and its meaning: the Config dataclasses
+      of
 
-      Use --hydra-help to view Hydra specific help
+      npss.learners.<name> and npss.tasks.<module>; the design: docs/ in the repository.
 
-      '
-    template: '${hydra.help.header}
-
-      == Configuration groups ==
-
-      Compose your configuration from those groups (group=option)
-
-
-      $APP_CONFIG_GROUPS
-
-
-      == Config ==
-
-      Override anything in the config (foo.bar=value)
-
-
-      $CONFIG
-
-
-      ${hydra.help.footer}
+      Hydra''s own options: npss-run --hydra-help.
 
       '
+    template: "${hydra.help.header}\nUsage: npss-run [KEY=VALUE ...]          one\
+      \ run, logs in results/runs/<date>/<time>_<task>_<learner>/\n       npss-run\
+      \ -m KEY=A,B ... [...]    a sweep (multirun), one folder per job\n       npss-run\
+      \ resume=<run folder>     continue an interrupted run\n\nConfig groups (choose\
+      \ one option each; choosing a task selects schedule=paper_<task>):\n$APP_CONFIG_GROUPS\n\
+      (schema/learner and schema/task are the validation schemas behind the groups,\
+      \ not choices.)\nTop-level keys: trials (5), seed (0), jobs (1), resume (null\
+      \ | <folder> | auto),\nlog_episodes (true), checkpoint_every (1), on_bad_return\
+      \ (stop | drop), progress (true).\nSet any learner or task option with its group\
+      \ prefix, e.g. learner.epsilon=1.0.\n\nExamples:\n  npss-run learner=hybrid\
+      \ task=hole                  the paper's hole-reaching experiment\n  npss-run\
+      \ learner=memory task=cartpole trials=3 seed=7\n  npss-run learner=eager task=hole\
+      \ schedule=smoke    a tiny schedule, seconds\n  npss-run -m learner=eager,memory,hybrid\
+      \ task=cartpole\n  npss-run --cfg job learner=memory                  print\
+      \ the composed configuration\n\nThe default configuration:\n-------\n$CONFIG\n\
+      -------\n${hydra.help.footer}\n"
   hydra_help:
     template: 'Hydra (${hydra.runtime.version})
 
@@ -110,15 +123,17 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
+    - hydra/launcher=joblib
     - hydra.sweep.dir=results/sweeps/paper_cartpole
     - hydra.mode=MULTIRUN
     task:
-    - learner=eager,memory,hybrid,creps
+    - learner=memory,hybrid,eager,creps
     - task=cartpole
+    - trial_ids=[0],[1],[2],[3],[4]
   job:
     name: run
     chdir: false
-    override_dirname: learner=eager,memory,hybrid,creps,task=cartpole
+    override_dirname: learner=memory,hybrid,eager,creps,task=cartpole,trial_ids=[0],[1],[2],[3],[4]
     id: ???
     num: ???
     config_name: config
@@ -155,7 +170,7 @@ hydra:
       hydra/hydra_help: default
       hydra/help: default
       hydra/sweeper: basic
-      hydra/launcher: basic
+      hydra/launcher: joblib
       hydra/output: default
   verbose: false
 learner:
@@ -175,9 +190,14 @@ learner:
   - 0.01
   - 0.001
   - 0.0001
-  cv_every: 10
+  cv_every: 25
   cv_folds: 5
   cv_subsample: 1000
+  cv_nystrom_size: 200
+  cv_gtol: 0.0001
+  cv_maxiter: 50
+  cv_race_margin: 0.05
+  cv_race_folds: 2
   feature_penalty: 0.0
   eta_start: 1.0
   eta_bounds:
@@ -188,6 +208,7 @@ learner:
   dual_ftol: 1.0e-12
   kl_tolerance: 0.1
   ess_factor: 10.0
+  return_transform: none
   dual_threads: 1
   gamma_per_dim: 0.02
   ridge_scale: 0.0001
@@ -195,6 +216,12 @@ learner:
   jitter_scale: 1.0e-10
   psd_tolerance: 1.0e-10
   cecer_bisection_steps: 50
+  entropy_reference: memory
+  entropy_target: covariance
+  entropy_rule: bound
+  entropy_uniform_share: 0.0
+  cecer_max_expansion: 0.0
+  moment_weight_floor: 1.0e-30
   fit_threads: 1
   bandwidth: 0.15
   adapt_bandwidth: true
@@ -237,7 +264,9 @@ schedule:
   eval_contexts: 100
   eval_every: 1
 resume: null
+objective: final_eval_return
 trials: 5
+trial_ids: null
 seed: 0
 jobs: 1
 log_episodes: true

@@ -1,2 +1,3 @@
 - learner=creps
 - task=hole
+- trial_ids=[0]

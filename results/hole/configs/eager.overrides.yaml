@@ -1,2 +1,3 @@
 - learner=eager
 - task=hole
+- trial_ids=[0]

@@ -60,9 +60,14 @@ learner_options:
   - 0.01
   - 0.001
   - 0.0001
-  cv_every: 10
+  cv_every: 25
   cv_folds: 5
   cv_subsample: 1000
+  cv_nystrom_size: 200
+  cv_gtol: 0.0001
+  cv_maxiter: 50
+  cv_race_margin: 0.05
+  cv_race_folds: 2
   feature_penalty: 0.0
   eta_start: 1.0
   eta_bounds:
@@ -73,6 +78,7 @@ learner_options:
   dual_ftol: 1.0e-12
   kl_tolerance: 0.1
   ess_factor: 10.0
+  return_transform: none
   dual_threads: 1
   gp_lengthscale_bounds:
   - 1.0
@@ -88,14 +94,21 @@ learner_options:
   gp_noise_std_start: 0.5
   gp_maxiter: 20
   gp_ftol: 1.0e-06
-  gp_subsample: 600
+  gp_subsample: 300
   gp_jitter_levels:
   - 1.0e-08
   - 1.0e-06
   - 0.0001
   gp_min_weight: 1.0e-12
+  gp_method: sparse
+  gp_inducing_points: 500
+  gp_inducing_tolerance: 0.001
   gp_variance_landmarks: 300
   gp_variance_tolerance: 0.001
+  exploration_control: entropy
+  exploration_shape: posterior
+  gp_prior_mean: linear
+  gamma_per_dim: 0.01
   gp_threads: 1
   gp_solve_threads: 2
 schedule:
@@ -106,6 +119,8 @@ schedule:
   eval_contexts: 100
   eval_every: 1
 trials: 5
+trial_ids:
+- 0
 seed: 0
 jobs: 1
 log_episodes: true

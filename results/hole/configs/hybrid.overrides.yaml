@@ -1,2 +1,3 @@
 - learner=hybrid
 - task=hole
+- trial_ids=[0]

@@ -1,2 +1,3 @@
 - learner=memory
 - task=hole
+- trial_ids=[0]

@@ -45,15 +45,22 @@ task_options:
   init_weight_std: 0.05
   chunk_episodes: 128
 learner_options:
-  gamma_per_dim: 0.02
+  gamma_per_dim: 0.04
   ridge_scale: 0.0001
   query_chunk: 600
   jitter_scale: 1.0e-10
   psd_tolerance: 1.0e-10
   cecer_bisection_steps: 50
+  entropy_reference: memory
+  entropy_target: covariance
+  entropy_rule: bound
+  entropy_uniform_share: 0.0
+  cecer_max_expansion: 0.0
+  moment_weight_floor: 1.0e-30
   fit_threads: 1
   epsilon: 1.0
   eta0: 1.0
+  dual_seed_stride: 8
   eta_min: 1.0e-06
   eta_max: 1000000.0
   newton_tol: 1.0e-07
@@ -62,6 +69,7 @@ learner_options:
   eta_max_shrink: 5.0
   armijo: 0.0001
   max_backtracks: 30
+  return_transform: none
   dual_threads: 1
   bandwidth: 0.15
   adapt_bandwidth: true
@@ -77,6 +85,8 @@ schedule:
   eval_contexts: 100
   eval_every: 1
 trials: 5
+trial_ids:
+- 0
 seed: 0
 jobs: 1
 log_episodes: true
