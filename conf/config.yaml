@@ -13,7 +13,7 @@ trial_ids: null
 seed: 0
 jobs: 1
 log_episodes: true
-checkpoint_every: 1
+checkpoint_every: 10
 on_bad_return: stop
 progress: true
 resume: null
@@ -46,7 +46,7 @@ hydra:
       $APP_CONFIG_GROUPS
       (schema/learner and schema/task are the validation schemas behind the groups, not choices.)
       Top-level keys: trials (5), seed (0), jobs (1), resume (null | <folder> | auto),
-      log_episodes (true), checkpoint_every (1), on_bad_return (stop | drop), progress (true).
+      log_episodes (true), checkpoint_every (10), on_bad_return (stop | drop), progress (true).
       Set any learner or task option with its group prefix, e.g. learner.epsilon=1.0.
 
       Examples:

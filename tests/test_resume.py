@@ -61,6 +61,24 @@ def test_sigkill_then_resume_is_identical(
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("every", [1, 7])
+def test_sigkill_then_resume_is_identical_at_any_checkpoint_interval(
+    tmp_path: Path, reference: Path, every: int
+) -> None:
+    """The default writes a checkpoint every 10 iterations (the test above); every iteration
+    and an interval that does not divide the schedule resume to the same numbers too."""
+    out = tmp_path / "run"
+    config = slow_config(checkpoint_every=every)
+    process = start("run", out, config)
+    wait_for_rows(out, 17)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    resumed = start("resume", out, config)
+    assert resumed.wait(timeout=120) == 0
+    assert_same_run(out, reference)
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_sigkill_while_writing_then_resume_is_identical(
     tmp_path: Path, reference: Path, seed: int

@@ -79,8 +79,12 @@ class RunConfig:
     """Trials run in parallel worker processes (results are identical to jobs=1)."""
     log_episodes: bool = True
     """Write every episode's context, return and details to log.mcap (topic /episodes)."""
-    checkpoint_every: int = 1
-    """Write a resumable checkpoint every this many iterations (and at the end of a trial)."""
+    checkpoint_every: int = 10
+    """Write a resumable checkpoint every this many iterations (and at the end of a trial, and
+    when Ctrl-C stops the run). Default 10 (measured): at hole reaching's scale a checkpoint holds
+    the whole memory (3000 stored 30 x 30 covariances, 22 MB) and costs ~75 ms to write, hash and
+    sync, a fifth of a memory-based iteration; every 10 iterations it costs ~8 ms per iteration,
+    and a resume recomputes at most 9 iterations, with the same numbers."""
     on_bad_return: str = "stop"
     """What a NaN/inf return or a task exception does: "stop" the run, or "drop" the episode
     (counted in the column dropped_episodes)."""

@@ -231,7 +231,7 @@ def _execute(
             if step.summary is not None:
                 log.write("/trials", step.summary)
             log.flush()
-            if (step.summary is not None
+            if (step.summary is not None or stop.requested
                     or step.row["iteration"] % config.checkpoint_every == 0):
                 save_checkpoint(out_dir, step.trial, step.state, digest)
             bar.update(1)
