@@ -66,7 +66,7 @@ REFERENCE_CONTEXTS = 500
 REFERENCE_SEED = 20160901
 
 EXPLORATION_SHAPES = ("diagonal", "full", "posterior")
-#: Relative jitters tried on the residual correlation matrix of the "full" shape.
+#: Relative jitters tried on the residual correlation matrix of the "full" and "posterior" shapes.
 SHAPE_JITTERS = (1e-10, 1e-8, 1e-6, 1e-4)
 
 FALLBACKS = ("none", "previous hyperparameters", "previous policy", "initial distribution")
@@ -247,8 +247,8 @@ class EagerPolicy:
     """(d_c, D) slopes of the weighted linear prior mean on standardised contexts (None: the
     constant prior mean theta_p)."""
     shape: Array | None = None
-    """(D, D) lower Cholesky factor of the correlation matrix R of ``exploration_shape`` =
-    "full" (None: R = I, the diagonal shape)."""
+    """(D, D) lower Cholesky factor of the correlation matrix R of ``exploration_shape`` "full"
+    or "posterior" (None: R = I, the diagonal shape)."""
 
     def shape_log_det(self) -> float:
         """log det R (0 for the diagonal shape)."""
