@@ -68,6 +68,7 @@ learner_options:
   - 1.0e-08
   - 1.0e-06
   - 0.0001
+  fit_threads: 1
 schedule:
   initial: 300
   per_iteration: 60
@@ -81,6 +82,6 @@ trial_ids:
 seed: 0
 jobs: 1
 log_episodes: true
-checkpoint_every: 1
+checkpoint_every: 10
 on_bad_return: stop
 progress: true

@@ -72,6 +72,6 @@ trial_ids:
 seed: 0
 jobs: 1
 log_episodes: true
-checkpoint_every: 1
+checkpoint_every: 10
 on_bad_return: stop
 progress: true

@@ -45,7 +45,7 @@ hydra:
       \ one option each; choosing a task selects schedule=paper_<task>):\n$APP_CONFIG_GROUPS\n\
       (schema/learner and schema/task are the validation schemas behind the groups,\
       \ not choices.)\nTop-level keys: trials (5), seed (0), jobs (1), resume (null\
-      \ | <folder> | auto),\nlog_episodes (true), checkpoint_every (1), on_bad_return\
+      \ | <folder> | auto),\nlog_episodes (true), checkpoint_every (10), on_bad_return\
       \ (stop | drop), progress (true).\nSet any learner or task option with its group\
       \ prefix, e.g. learner.epsilon=1.0.\n\nExamples:\n  npss-run learner=hybrid\
       \ task=hole                  the paper's hole-reaching experiment\n  npss-run\
@@ -270,6 +270,6 @@ trial_ids: null
 seed: 0
 jobs: 1
 log_episodes: true
-checkpoint_every: 1
+checkpoint_every: 10
 on_bad_return: stop
 progress: true

@@ -86,6 +86,7 @@ learner_options:
   - 1.0e-08
   - 1.0e-06
   - 0.0001
+  fit_threads: 1
 schedule:
   initial: 3000
   per_iteration: 600
@@ -99,6 +100,6 @@ trial_ids:
 seed: 0
 jobs: 1
 log_episodes: true
-checkpoint_every: 1
+checkpoint_every: 10
 on_bad_return: stop
 progress: true
