@@ -39,7 +39,7 @@ sigma_n near the weighted spread of theta).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, ClassVar
 
 import numpy as np
@@ -287,7 +287,7 @@ def residual_correlation(standard_residuals: Array, p: Array,
     correlation = second / np.outer(std, std)
     correlation = 0.5 * (correlation + correlation.T)
     result = jittered_cholesky(correlation[None], jitters, 1.0)
-    if not np.isfinite(result.levels[0]):  # not even the largest jitter helped: no correlations
+    if result.failed[0]:  # not even the largest jitter helped: no correlations
         return np.eye(correlation.shape[0])
     factor = result.factors[0]
     return factor / np.sqrt(np.sum(factor**2, axis=1))[:, None]
@@ -392,8 +392,6 @@ class EagerLearner(Learner):
             residuals = samples.thetas - theta_mean
         inputs, w = contexts[keep], weights[keep]
         targets = residuals[keep] / theta_scale
-        shape = (residual_correlation(residuals / theta_scale, p)
-                 if cfg.exploration_shape == "full" else None)
         jitters = (0.0, *(float(x) for x in cfg.gp_jitter_levels))
         sub = subsample_indices(w, cfg.gp_subsample)
         with blas_threads(cfg.gp_threads):
@@ -408,8 +406,7 @@ class EagerLearner(Learner):
             fallback = 2 if self.policy is not None else 3
         else:
             self.xi = xi.copy()
-            if cfg.exploration_shape == "posterior":
-                shape = residual_correlation(targets - gp.training_mean, p[keep] / p[keep].sum())
+            shape = self._shape(residuals / theta_scale, p, keep, targets - gp.training_mean)
             self.policy = EagerPolicy(gp, mean_c, std_c, theta_mean, theta_scale,
                                       slopes=slopes, shape=shape)
         control = self._control(samples, newest, theta_scale) if gp is not None else {}
@@ -430,6 +427,17 @@ class EagerLearner(Learner):
             **control,
         }
 
+    def _shape(self, standard_residuals: Array, p: Array, keep: np.ndarray,
+               posterior_residuals: Array) -> Array | None:
+        """The factor of R for ``exploration_shape``: from the standardised residuals around the
+        prior mean (n, D) ("full"), from the kept points' residuals around the GP's posterior
+        mean ("posterior"), or None ("diagonal")."""
+        if self.config.exploration_shape == "full":
+            return residual_correlation(standard_residuals, p)
+        if self.config.exploration_shape == "posterior":
+            return residual_correlation(posterior_residuals, p[keep] / p[keep].sum())
+        return None
+
     def _control(self, samples: Samples, newest: int, theta_scale: Array) -> dict[str, float]:
         """Set kappa of the new policy from the ``newest`` rows of the memory (module
         docstring); returns its diagnostics."""
@@ -447,9 +455,7 @@ class EagerLearner(Learner):
         kappa = 1.0
         if self.config.exploration_control == "entropy" and np.isfinite(previous):
             kappa = float(np.exp(2.0 * (previous - gamma - raw) / dim))
-        self.policy = EagerPolicy(policy.gp, policy.context_mean, policy.context_std,
-                                  policy.theta_mean, policy.theta_scale, kappa, policy.slopes,
-                                  policy.shape)
+        self.policy = replace(policy, exploration_scale=kappa)
         return {"exploration_scale": kappa, "entropy_raw_mean": raw,
                 "entropy_previous_mean": previous, "generation_size": float(newest),
                 "entropy_drop_mean": previous - (raw + 0.5 * dim * np.log(kappa))}
