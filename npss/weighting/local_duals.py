@@ -27,7 +27,7 @@ import numpy as np
 from npss.numerics import EXP_FLOOR, blas_threads, flush_tiny, packed_indices, packed_products
 from npss.preprocessing import RETURN_TRANSFORMS
 from npss.samples import Array
-from npss.weighting.locality import squared_distances
+from npss.weighting.locality import gaussian_coefficients, squared_distances
 
 
 @dataclass(frozen=True)
@@ -187,10 +187,9 @@ def _problem(
     z_moments = np.concatenate([z, packed_products(z)], axis=1)
     if kernel is None:
         return _Problem(z, z_moments, log_q)
-    inverse = 1.0 / np.asarray(kernel.bandwidth, dtype=np.float64) ** 2
-    offsets = np.asarray(kernel.offsets, dtype=np.float64)
-    coefficients = np.concatenate([offsets * inverse[:, None], -0.5 * inverse[:, None]], axis=1)
-    shift = -0.5 * inverse * np.einsum("ij,ij->i", offsets, offsets) - kernel.log_normaliser
+    linear, constant, quadratic = gaussian_coefficients(kernel.offsets, kernel.bandwidth)
+    coefficients = np.concatenate([linear, quadratic[:, None]], axis=1)
+    shift = constant - kernel.log_normaliser
     basis = np.concatenate([z, np.einsum("ij,ij->i", features, features)[:, None]], axis=1)
     return _Problem(z, z_moments, None, basis, coefficients, shift)
 

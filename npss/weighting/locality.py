@@ -123,6 +123,17 @@ def normalise_log_weights(log_w: Array) -> tuple[Array, Array, Array]:
 SHIFT_FREE_TOTAL = 1e-10
 
 
+def gaussian_coefficients(offsets: Array, bandwidth: Array) -> tuple[Array, Array, Array]:
+    """The Gaussian log kernel -||b_i - a_j||^2 / (2 h_j^2) of query offsets a_j (m, d) and
+    bandwidths h_j (m,) as row coefficients of the sample basis [b_i, 1, ||b_i||^2] (offsets and
+    b in the same centred coordinates): (a_j / h_j^2 (m, d), -||a_j||^2 / (2 h_j^2) (m,),
+    -1 / (2 h_j^2) (m,))."""
+    inverse = 1.0 / np.asarray(bandwidth, dtype=np.float64) ** 2
+    offsets = np.asarray(offsets, dtype=np.float64)
+    return (offsets * inverse[:, None], -0.5 * inverse * np.einsum("ij,ij->i", offsets, offsets),
+            -0.5 * inverse)
+
+
 def _gaussian_basis(contexts: Array, centre: Array) -> Array:
     """The per-sample basis [c_i - c0, 1, ||c_i - c0||^2] (n, d + 2) of ``_gaussian``."""
     b = contexts - centre
@@ -142,11 +153,8 @@ def _gaussian(
     0; then q = exp(log w) / sum without shifting by the row maximum where that is safe
     (``SHIFT_FREE_TOTAL``). That is 5 passes over the (m, n) array fewer than the distances, a
     scaled copy and the shift (docs/algorithms.md#sec-8.2); the same q to ~1e-14 (relative)."""
-    a = queries - centre
-    inverse = 1.0 / bandwidth**2
-    coefficients = np.concatenate([a * inverse[:, None],
-                                   (-0.5 * inverse * np.einsum("ij,ij->i", a, a))[:, None],
-                                   -0.5 * inverse[:, None]], axis=1)
+    linear, constant, quadratic = gaussian_coefficients(queries - centre, bandwidth)
+    coefficients = np.concatenate([linear, constant[:, None], quadratic[:, None]], axis=1)
     with blas_threads(1):  # d + 2 deep: one thread (see squared_distances)
         log_w = coefficients @ basis.T
     np.minimum(log_w, 0.0, out=log_w)
