@@ -42,7 +42,7 @@ from npss.learners.memory import local_weights
 from npss.numerics import EXP_FLOOR, blas_threads, flush_tiny
 from npss.preprocessing import box_normalise, standardise_returns
 from npss.samples import Samples
-from npss.weighting.local_duals import GaussianLocality, _evaluate, _problem
+from npss.weighting.local_duals import _evaluate, _problem, closed_form_locality
 from npss.weighting.locality import adaptive_locality
 
 LEARNER_NAMES = ("memory", "hybrid", "creps", "eager", "eager-m300", "eager-exact")
@@ -181,8 +181,7 @@ def truncation_table(task, memory: Samples, truncations=(5.0, 10.0, 20.0, 30.0),
             needed = (mass < 1.0 - tol).sum(axis=1) + 1
             lines.append(f"  {name}: all but {tol:.0e} of the mass in {np.median(needed):5.0f} "
                          f"samples per query (median; max {needed.max()}) of {mass.shape[1]}")
-    kernel = GaussianLocality(locality.queries - arrays.centre, locality.bandwidth,
-                              locality.log_normaliser)
+    kernel = closed_form_locality(locality, arrays.centre)
     problem = _problem(arrays.returns, arrays.features, locality.log_q, kernel)
     phi_hat = locality.q @ problem.z[:, 1:]
     x = np.concatenate([dual.eta[:, None], dual.nu], axis=1)

@@ -35,10 +35,10 @@ from npss.fitting.local_fit import (
 from npss.learners.local import LocallyWeightedLearner
 from npss.samples import Array
 from npss.weighting.local_duals import (
-    GaussianLocality,
     LocalDualConfig,
     LocalDualSolution,
     capped_epsilon,
+    closed_form_locality,
     reference_solution,
     seed_rows,
     solve_local_duals,
@@ -82,12 +82,9 @@ def local_weights(
         return reference_solution(
             locality.q, locality.ess, epsilon, config.eta_max, memory.features.shape[1]
         )
-    kernel = None
-    if locality.queries is not None and locality.log_normaliser is not None:
-        kernel = GaussianLocality(locality.queries - memory.centre, locality.bandwidth,
-                                  locality.log_normaliser)
     return solve_local_duals(locality.log_q, memory.returns, memory.features, epsilon, config,
-                             q=locality.q, start=start, kernel=kernel)
+                             q=locality.q, start=start,
+                             kernel=closed_form_locality(locality, memory.centre))
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,7 @@ import numpy as np
 from npss.numerics import EXP_FLOOR, blas_threads, flush_tiny, packed_indices, packed_products
 from npss.preprocessing import RETURN_TRANSFORMS
 from npss.samples import Array
-from npss.weighting.locality import gaussian_coefficients, squared_distances
+from npss.weighting.locality import Locality, gaussian_coefficients, squared_distances
 
 
 @dataclass(frozen=True)
@@ -152,6 +152,15 @@ class GaussianLocality:
     offsets: Array
     bandwidth: Array
     log_normaliser: Array
+
+
+def closed_form_locality(locality: Locality, centre: Array) -> GaussianLocality | None:
+    """The Gaussian kernel of ``locality`` in the duals' coordinates (features centred on
+    ``centre``), or None if the locality did not record its queries and normalisers."""
+    if locality.queries is None or locality.log_normaliser is None:
+        return None
+    return GaussianLocality(locality.queries - centre, locality.bandwidth,
+                            locality.log_normaliser)
 
 
 @dataclass(frozen=True)
