@@ -11,7 +11,8 @@ import pandas as pd
 import pytest
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
-TASKS = ("hole", "cartpole")
+TASKS = ("hole", "cartpole", "hole_toolbox")
+FINAL_ITERATION = {"hole": 500, "cartpole": 100, "hole_toolbox": 500}
 
 
 def _g(value: float, digits: int) -> str:
@@ -40,7 +41,7 @@ def test_report_tables_quote_the_summary(task: str) -> None:
         expected = [f"{_g(r.final_return_mean, 4)} ± {_g(r.final_return_std, 2)}",
                     f"| {_g(r.best_return, 4)} |",
                     f"{_g(r.final_eval_return_mean, 4)} ± {_g(r.final_eval_return_std, 2)}"]
-        if task == "hole":
+        if task.startswith("hole"):
             expected += [f"| {_g(r.final_eval_distance_mean, 3)} |",
                          f"{100 * r.final_eval_success_mean:.3g} % / "
                          f"{100 * r.final_success_mean:.3g} %"]
@@ -51,7 +52,7 @@ def test_report_tables_quote_the_summary(task: str) -> None:
             assert cell in times[learner], (task, learner, phase)
         assert f"| {_g(r.wall_time_s, 5)} |" in times[learner]
         assert r.trials == 5 and r.incomplete_trials == 0 and math.isfinite(r.wall_time_s)
-        assert r.final_iteration == {"hole": 500, "cartpole": 100}[task]
+        assert r.final_iteration == FINAL_ITERATION[task]
 
 
 @pytest.mark.slow

@@ -14,8 +14,9 @@ import pandas as pd
 
 #: ddof of the std over trials (numpy's convention) [default, see the module docstring].
 DDOF = 0
-#: The paper's band widths in std over trials: Fig. 3 (hole reaching) and Fig. 4 (cart-pole).
-PAPER_BANDS = {"hole": 4.0, "cartpole": 2.0}
+#: The paper's band widths in std over trials: Fig. 3 (hole reaching, both reward variants) and
+#: Fig. 4 (cart-pole).
+PAPER_BANDS = {"hole": 4.0, "hole_toolbox": 4.0, "cartpole": 2.0}
 #: Band width for tasks the paper does not have [default: the cart-pole value].
 DEFAULT_BAND = 2.0
 #: Fraction of the gap between the first and the final value for ``rollouts_to_95pct``.

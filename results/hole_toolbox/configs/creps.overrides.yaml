@@ -1,0 +1,3 @@
+- learner=creps
+- task=hole_toolbox
+- trial_ids=[0]

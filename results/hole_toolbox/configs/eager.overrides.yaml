@@ -1,0 +1,3 @@
+- learner=eager
+- task=hole_toolbox
+- trial_ids=[0]

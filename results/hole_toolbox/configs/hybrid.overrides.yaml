@@ -1,0 +1,3 @@
+- learner=hybrid
+- task=hole_toolbox
+- trial_ids=[0]

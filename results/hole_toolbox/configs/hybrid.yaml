@@ -1,0 +1,125 @@
+task: hole_toolbox
+learner: hybrid
+task_options:
+  context_low:
+  - 0.1
+  - 0.5
+  - 0.5
+  context_high:
+  - 0.4
+  - 2.5
+  - 1.5
+  hole_width: full
+  start_q:
+  - 0.0
+  - 0.0
+  - 0.0
+  - 0.0
+  - 0.0
+  link_lengths:
+  - 1.0
+  - 1.0
+  - 1.0
+  - 1.0
+  - 1.0
+  dt: 0.03
+  steps: 100
+  alpha_z: 25.0
+  tau: 1.0
+  alpha_phase: 2.0
+  num_basis: 5
+  bandwidth_factor: 3.0
+  weights_scale: 1.0
+  p_gain: 100.0
+  d_gain: 20.0
+  ff_gain: 1.0
+  action_clip: both
+  max_action: 200.0
+  ground_offset: 0.01
+  ground_extent: 10.0
+  collision_penalty: 100000.0
+  distance_factor: 100000.0
+  action_cost: 10.0
+  via_point_step: 100
+  reward_state: current
+  success_distance: 0.005
+  init_goals:
+  - -0.42920367320510344
+  - 0.7
+  - 0.7
+  - 1.1
+  - 1.2
+  init_goal_std: 0.2
+  init_weight_std: 20.0
+  chunk_episodes: 600
+learner_options:
+  epsilon: 0.5
+  features: nystrom
+  nystrom_size: 500
+  nystrom_jitter: 1.0e-08
+  nystrom_eigen_cut: 1.0e-10
+  v_lengthscale: 1.0
+  v_penalty: 0.001
+  v_lengthscale_grid:
+  - 0.5
+  - 1.0
+  - 2.0
+  v_penalty_grid:
+  - 0.01
+  - 0.001
+  - 0.0001
+  cv_every: 25
+  cv_folds: 5
+  cv_subsample: 1000
+  cv_nystrom_size: 200
+  cv_gtol: 0.0001
+  cv_maxiter: 50
+  cv_race_margin: 0.05
+  cv_race_folds: 2
+  feature_penalty: 0.0
+  eta_start: 1.0
+  eta_bounds:
+  - 1.0e-06
+  - 1000000.0
+  dual_maxiter: 200
+  dual_gtol: 1.0e-06
+  dual_ftol: 1.0e-12
+  kl_tolerance: 0.1
+  ess_factor: 10.0
+  return_transform: none
+  dual_threads: 1
+  gamma_per_dim: 0.02
+  ridge_scale: 0.0001
+  query_chunk: 600
+  jitter_scale: 1.0e-10
+  psd_tolerance: 1.0e-10
+  cecer_bisection_steps: 50
+  entropy_reference: memory
+  entropy_target: covariance
+  entropy_rule: bound
+  entropy_uniform_share: 0.0
+  cecer_max_expansion: 0.0
+  moment_weight_floor: 1.0e-30
+  fit_threads: 1
+  bandwidth: 0.15
+  adapt_bandwidth: true
+  bandwidth_growth: 1.2
+  bandwidth_max_widenings: 5
+  bandwidth_max: 0.5
+  min_ess_q_per_dim: 4.0
+schedule:
+  initial: 3000
+  per_iteration: 600
+  keep: 3000
+  iterations: 500
+  eval_contexts: 100
+  eval_every: 1
+trials: 5
+trial_ids:
+- 0
+seed: 0
+jobs: 1
+log_episodes: true
+checkpoint_every: 10
+on_bad_return: stop
+progress: true

@@ -1,0 +1,3 @@
+- learner=memory
+- task=hole_toolbox
+- trial_ids=[0]

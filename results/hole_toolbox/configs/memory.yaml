@@ -1,0 +1,103 @@
+task: hole_toolbox
+learner: memory
+task_options:
+  context_low:
+  - 0.1
+  - 0.5
+  - 0.5
+  context_high:
+  - 0.4
+  - 2.5
+  - 1.5
+  hole_width: full
+  start_q:
+  - 0.0
+  - 0.0
+  - 0.0
+  - 0.0
+  - 0.0
+  link_lengths:
+  - 1.0
+  - 1.0
+  - 1.0
+  - 1.0
+  - 1.0
+  dt: 0.03
+  steps: 100
+  alpha_z: 25.0
+  tau: 1.0
+  alpha_phase: 2.0
+  num_basis: 5
+  bandwidth_factor: 3.0
+  weights_scale: 1.0
+  p_gain: 100.0
+  d_gain: 20.0
+  ff_gain: 1.0
+  action_clip: both
+  max_action: 200.0
+  ground_offset: 0.01
+  ground_extent: 10.0
+  collision_penalty: 100000.0
+  distance_factor: 100000.0
+  action_cost: 10.0
+  via_point_step: 100
+  reward_state: current
+  success_distance: 0.005
+  init_goals:
+  - -0.42920367320510344
+  - 0.7
+  - 0.7
+  - 1.1
+  - 1.2
+  init_goal_std: 0.2
+  init_weight_std: 20.0
+  chunk_episodes: 600
+learner_options:
+  gamma_per_dim: 0.04
+  ridge_scale: 0.0001
+  query_chunk: 600
+  jitter_scale: 1.0e-10
+  psd_tolerance: 1.0e-10
+  cecer_bisection_steps: 50
+  entropy_reference: memory
+  entropy_target: covariance
+  entropy_rule: bound
+  entropy_uniform_share: 0.0
+  cecer_max_expansion: 0.0
+  moment_weight_floor: 1.0e-30
+  fit_threads: 1
+  epsilon: 1.0
+  eta0: 1.0
+  dual_seed_stride: 8
+  eta_min: 1.0e-06
+  eta_max: 1000000.0
+  newton_tol: 1.0e-07
+  newton_max_iter: 50
+  fraction_to_boundary: 0.99
+  eta_max_shrink: 5.0
+  armijo: 0.0001
+  max_backtracks: 30
+  return_transform: none
+  dual_threads: 1
+  bandwidth: 0.15
+  adapt_bandwidth: true
+  bandwidth_growth: 1.2
+  bandwidth_max_widenings: 5
+  bandwidth_max: 0.5
+  min_ess_q_per_dim: 4.0
+schedule:
+  initial: 3000
+  per_iteration: 600
+  keep: 3000
+  iterations: 500
+  eval_contexts: 100
+  eval_every: 1
+trials: 5
+trial_ids:
+- 0
+seed: 0
+jobs: 1
+log_episodes: true
+checkpoint_every: 10
+on_bad_return: stop
+progress: true
