@@ -31,7 +31,8 @@ Conventions (defaults not from the paper are marked):
 - std over trials with numpy's ddof=0 (``DDOF``) [default: the logs' ``std_return`` also uses
   ddof 0, and a single trial gives a zero band instead of NaN];
 - band k: 4 for ``hole`` and ``hole_toolbox`` and 2 for ``cartpole`` as in the paper,
-  ``DEFAULT_BAND`` = 2 for other tasks [default: the cart-pole value]; ``--band K`` sets k for every task;
+  ``DEFAULT_BAND`` = 2 for other tasks [default: the cart-pole value]; ``--band K`` sets k for
+  every task;
 - a trial is a (run folder, trial) pair; curves average the trials present at each iteration.
 
 Summary columns, per task x learner (``learner``: the label of
