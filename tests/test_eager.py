@@ -12,6 +12,7 @@ import npss
 import npss.learners.eager as eager_module
 from npss.fitting.gp import unpack
 from npss.learners.eager import EagerConfig, EagerLearner
+from npss.numerics import packed_products
 from npss.preprocessing import standardise_contexts
 from npss.samples import Samples
 from npss.weighting.global_weighting import GlobalWeighting
@@ -148,6 +149,50 @@ def test_residual_correlation_is_a_unit_diagonal_factor(rng):
     np.testing.assert_allclose(np.diagonal(factor @ factor.T), 1.0, atol=1e-12)
 
 
+def test_local_correlation_is_the_kernel_weighted_residual_correlation(rng):
+    """local_correlation: per query, residual_correlation with the weights p_i k(c*, c_i)
+    renormalised (a loop over queries as the reference), and log det of R; with a kernel much
+    wider than the contexts it is the one R of residual_correlation."""
+    contexts, queries = rng.standard_normal((80, 2)), rng.standard_normal((7, 2))
+    residuals = rng.standard_normal((80, 5)) @ rng.standard_normal((5, 5))
+    p = rng.random(80)
+    p /= p.sum()
+    products = packed_products(residuals)
+    factors, log_det = eager_module.local_correlation(queries, contexts, p, products, 0.7)
+    for j, query in enumerate(queries):
+        w = p * np.exp(-np.sum((contexts - query) ** 2, axis=1) / (2 * 0.7**2))
+        reference = eager_module.residual_correlation(residuals, w / w.sum())
+        np.testing.assert_allclose(factors[j], reference, atol=1e-10)
+        sign, expected = np.linalg.slogdet(reference @ reference.T)
+        assert sign > 0 and log_det[j] == pytest.approx(expected, abs=1e-9)
+    wide, _ = eager_module.local_correlation(queries, contexts, p, products, 1e8)
+    np.testing.assert_allclose(wide, np.broadcast_to(
+        eager_module.residual_correlation(residuals, p), wide.shape), atol=1e-10)
+
+
+def test_local_shape_follows_the_context(rng):
+    """exploration_shape=local: the same means and per-dimension variances as the diagonal
+    shape, correlations that differ between query contexts, and the logged entropy is that of
+    the Gaussians."""
+    options = {"exploration_control": "none", "shape_bandwidth": 0.3}
+    task, local, samples = make(rng, **options, exploration_shape="local")
+    diagonal = npss.make_learner("eager", task, **SMALL, **options, exploration_shape="diagonal")
+    local.tell(samples), diagonal.tell(samples)
+    queries = task.sample_contexts(6, rng)
+    by_local = local.ask(queries, np.random.default_rng(1))
+    by_diag = diagonal.ask(queries, np.random.default_rng(1))
+    np.testing.assert_allclose(by_local.means, by_diag.means, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(np.diagonal(by_local.covariances, axis1=1, axis2=2),
+                               np.diagonal(by_diag.covariances, axis1=1, axis2=2), rtol=1e-10)
+    variances = np.diagonal(by_local.covariances, axis1=1, axis2=2)
+    correlations = by_local.covariances / np.sqrt(variances[:, :, None] * variances[:, None, :])
+    assert np.abs(correlations - correlations[0]).max() > 1e-3
+    sign, log_det = np.linalg.slogdet(by_local.covariances)
+    assert np.all(sign > 0)
+    entropy = 0.5 * (4 * np.log(2 * np.pi * np.e) + log_det)
+    assert by_local.diagnostics["entropy_mean"] == pytest.approx(entropy.mean(), rel=1e-10)
+
+
 def test_sparse_policy_approximates_the_exact_one_and_repeats_itself(rng):
     """Same memory, same ML-II: the sparse GP with m = 32 of n = 300 inducing contexts gives
     nearly the exact learner's proposals (GP variances: the diagonal shape), and two sparse
@@ -240,6 +285,10 @@ def test_config_validation_names_the_key():
         EagerConfig(gp_lengthscale_bounds=(0.0, 1.0))
     with pytest.raises(ValueError, match="learner.epsilon"):
         EagerConfig(epsilon=-1.0)
+    with pytest.raises(ValueError, match="learner.shape_bandwidth"):
+        EagerConfig(shape_bandwidth=0.0)
+    with pytest.raises(ValueError, match="'diagonal', 'full', 'posterior', 'local'"):
+        EagerConfig(exploration_shape="wide")
     assert EagerLearner.Config is EagerConfig
 
 

@@ -47,7 +47,7 @@ def test_memory_reference_lags_the_policy(learner: str) -> None:
     assert drops[lam < 0.99].mean() < 0.5 * GAMMA_PER_DIM * 10, drops
 
 
-@pytest.mark.parametrize("shape", ["diagonal", "full"])
+@pytest.mark.parametrize("shape", ["diagonal", "full", "posterior", "local"])
 def test_eager_exploration_entropy_drops_by_gamma(shape: str) -> None:
     drops, _ = realised_drops("eager", cv_every=0, gp_subsample=100, exploration_shape=shape)
     assert abs(drops.mean() / (GAMMA_PER_DIM * 10) - 1.0) < 0.25, drops

@@ -15,14 +15,15 @@ policy (docs/algorithms.md#sec-5.8): jitter levels, then the previous hyperparam
 previous policy (before any policy exists: the task's initial distribution). ``ask`` evaluates
 the GP at all Q contexts at once (docs/algorithms.md#sec-8.3) and returns the search distribution
 N(theta_p + s * mu(c*), kappa sigma_*^2(c*) diag(s) R diag(s)), R the correlation matrix of
-``exploration_shape`` (I for "diagonal"); the base class samples it.
+``exploration_shape`` (I for "diagonal", R(c*) per context for "local"); the base class samples
+it.
 
 Exploration control (``exploration_control``, default "entropy"): the scalar kappa is set in
 every ``tell`` so that the mean entropy of the new search distribution at the contexts of the newest
 generation (the samples the previous policy drew, found by ``GenerationTracker``) is the mean
 entropy of those samples' own covariances minus gamma = gamma_per_dim * D::
 
-    H_raw(c) = 1/2 sum_j log(2 pi e s_j^2 sigma_*^2(c)) + 1/2 log det R,
+    H_raw(c) = 1/2 sum_j log(2 pi e s_j^2 sigma_*^2(c)) + 1/2 log det R(c),
     H_prev = mean_i H(Sigma_i), i newest
     log kappa = 2 (H_prev - gamma - mean_r H_raw(c_r)) / D
 
@@ -56,17 +57,20 @@ from npss.fitting.gp import (
 )
 from npss.fitting.local_fit import GenerationTracker
 from npss.learners.base import Learner, Timer
-from npss.numerics import blas_threads, jittered_cholesky
+from npss.numerics import TINY_WEIGHT, blas_threads, jittered_cholesky, packed_products
+from npss.numerics import unpack as unpack_packed
 from npss.preprocessing import standardise_contexts
 from npss.samples import Array, Samples
 from npss.weighting.global_weighting import GlobalWeighting, GlobalWeightingConfig
+from npss.weighting.locality import squared_distances
 
 #: Contexts (drawn once, seeded) at which the controlled exploration compares entropies.
 REFERENCE_CONTEXTS = 500
 REFERENCE_SEED = 20160901
 
-EXPLORATION_SHAPES = ("diagonal", "full", "posterior")
-#: Relative jitters tried on the residual correlation matrix of the "full" and "posterior" shapes.
+EXPLORATION_SHAPES = ("diagonal", "full", "posterior", "local")
+#: Relative jitters tried on the residual correlation matrices of the "full", "posterior" and
+#: "local" shapes.
 SHAPE_JITTERS = (1e-10, 1e-8, 1e-6, 1e-4)
 
 FALLBACKS = ("none", "previous hyperparameters", "previous policy", "initial distribution")
@@ -156,13 +160,23 @@ class EagerConfig(GlobalWeightingConfig):
       including those between contexts that the prior mean does not capture;
     - "posterior": R the weighted correlation matrix of the residuals around the GP's own
       posterior mean at the training contexts, the spread that the context dependence does not
-      explain.
+      explain;
+    - "local": R(c*) per query, the same correlation with the weights p_i multiplied by the
+      Gaussian kernel exp(-||c* - c_i||^2 / (2 h^2)) of ``shape_bandwidth`` h on standardised
+      contexts, so that the shape follows the context (``local_correlation``).
 
     Default (not from the paper), measured on the hole task (docs/ablations.md#sec-10, 2 trials x
     500 iterations, gamma_per_dim 0.02): held-out distance of the policy mean 0.526 m
     ("posterior"), 0.657 m ("diagonal"), 0.365 m ("full"), with exploratory collision rates
     0.18, 0.18 and 0.27; on cart-pole the final exploratory return was 500.0 in both trials
-    with "posterior"."""
+    with "posterior". "local" (docs/ablations.md#sec-11, 4 trials x 500 iterations, the defaults
+    otherwise): held-out distance 0.212 m against 0.330 m for the same trials with "posterior",
+    exploratory collisions 0.16 against 0.18, the same held-out collision rate (0.11 / 0.10);
+    not the default because it doubles the eager iteration (0.45-0.49 s against 0.25 s)."""
+    shape_bandwidth: float = 0.25
+    """h of ``exploration_shape`` "local", in standardised context units (a uniform context spans
+    about 3.5). Default (not from the paper), docs/ablations.md#sec-11: 0.25 against 0.5, held-out
+    distance 0.249 / 0.152 m against 0.219 / 0.371 m (2 trials x 500 iterations, hole)."""
     gp_prior_mean: str = "linear"
     """The GP's prior mean: "constant", the weighted mean theta_p (docs/algorithms.md#sec-5.6), or
     "linear", a weighted least-squares fit theta ~ b + A^T c~ on which the GP models the residuals
@@ -230,6 +244,8 @@ class EagerConfig(GlobalWeightingConfig):
                     "gp_inducing_tolerance"):
             if not float(getattr(self, key)) >= 0:
                 raise ValueError(f"learner.{key} must be >= 0, got {getattr(self, key)!r}")
+        if not float(self.shape_bandwidth) > 0:
+            raise ValueError(f"learner.shape_bandwidth must be > 0, got {self.shape_bandwidth!r}")
 
 
 @dataclass(frozen=True)
@@ -248,13 +264,20 @@ class EagerPolicy:
     constant prior mean theta_p)."""
     shape: Array | None = None
     """(D, D) lower Cholesky factor of the correlation matrix R of ``exploration_shape`` "full"
-    or "posterior" (None: R = I, the diagonal shape)."""
+    or "posterior" (None: R = I, the diagonal shape, or R(c) of ``local_shape``)."""
+    local_shape: LocalShape | None = None
+    """The data of R(c) for ``exploration_shape`` "local" (None otherwise)."""
 
-    def shape_log_det(self) -> float:
-        """log det R (0 for the diagonal shape)."""
+    def shape_factors(self, standard_contexts: Array) -> tuple[Array | None, Array]:
+        """The lower Cholesky factors of R at standardised contexts (m, d_c): (m, D, D), or None
+        for R = I; and log det R (m,)."""
+        m = standard_contexts.shape[0]
+        if self.local_shape is not None:
+            return self.local_shape.factors(standard_contexts)
         if self.shape is None:
-            return 0.0
-        return float(2.0 * np.log(np.diagonal(self.shape)).sum())
+            return None, np.zeros(m)
+        log_det = float(2.0 * np.log(np.diagonal(self.shape)).sum())
+        return np.broadcast_to(self.shape, (m, *self.shape.shape)), np.full(m, log_det)
 
     def prior_mean(self, standard_contexts: Array) -> Array:
         """The GP's prior mean at standardised contexts (m, d_c): (m, D)."""
@@ -275,22 +298,64 @@ def weighted_linear_fit(contexts: Array, thetas: Array, p: Array,
     return beta[0], beta[1:]
 
 
+def correlation_factors(second: Array, jitters: tuple[float, ...] = SHAPE_JITTERS) -> Array:
+    """Lower Cholesky factors L (m, D, D) of the correlation matrices of second moments (m, D, D):
+    each rescaled to a unit diagonal, with the first of ``jitters`` (times I) that makes it
+    positive definite if it is not already (the identity if none does); the rows of L are
+    rescaled so that L L^T keeps a unit diagonal."""
+    tiny = np.finfo(np.float64).tiny
+    std = np.sqrt(np.maximum(np.diagonal(second, axis1=1, axis2=2), tiny))
+    correlation = second / (std[:, :, None] * std[:, None, :])
+    correlation = 0.5 * (correlation + np.swapaxes(correlation, 1, 2))
+    result = jittered_cholesky(correlation, jitters, 1.0)
+    factors = result.factors
+    factors[result.failed] = np.eye(second.shape[1])  # not even the largest jitter helped
+    return factors / np.sqrt(np.sum(factors**2, axis=2))[:, :, None]
+
+
 def residual_correlation(standard_residuals: Array, p: Array,
                          jitters: tuple[float, ...] = SHAPE_JITTERS) -> Array:
-    """Lower Cholesky factor L of R, the weighted correlation matrix of the standardised
+    """Lower Cholesky factor L (D, D) of R, the weighted correlation matrix of the standardised
     residuals Y (n, D) with weights p (sum 1): R = sum_i p_i y_i y_i^T rescaled to a unit
-    diagonal, with the first of ``jitters`` (times I) that makes it positive definite if it is not
-    already (the identity if none does); the rows of L are rescaled so that L L^T keeps a unit
-    diagonal."""
+    diagonal (``correlation_factors``)."""
     second = standard_residuals.T @ (p[:, None] * standard_residuals)
-    std = np.sqrt(np.maximum(np.diagonal(second), np.finfo(np.float64).tiny))
-    correlation = second / np.outer(std, std)
-    correlation = 0.5 * (correlation + correlation.T)
-    result = jittered_cholesky(correlation[None], jitters, 1.0)
-    if result.failed[0]:  # not even the largest jitter helped: no correlations
-        return np.eye(correlation.shape[0])
-    factor = result.factors[0]
-    return factor / np.sqrt(np.sum(factor**2, axis=1))[:, None]
+    return correlation_factors(second[None], jitters)[0]
+
+
+@dataclass(frozen=True)
+class LocalShape:
+    """R(c) of ``exploration_shape`` "local": the kept training contexts (n, d_c, standardised),
+    their weights p (n,, sum 1), the packed products of their standardised residuals around the
+    GP's posterior mean (n, D (D + 1) / 2, ``npss.numerics.packed_products``) and the kernel
+    width h."""
+
+    contexts: Array
+    weights: Array
+    products: Array
+    bandwidth: float
+
+    def factors(self, queries: Array) -> tuple[Array, Array]:
+        """``local_correlation`` at standardised queries (m, d_c): factors (m, D, D), log det
+        R (m,)."""
+        return local_correlation(queries, self.contexts, self.weights, self.products,
+                                 self.bandwidth)
+
+
+def local_correlation(queries: Array, contexts: Array, p: Array, products: Array,
+                      bandwidth: float) -> tuple[Array, Array]:
+    """Per query c*_j (m, d_c): the lower Cholesky factor of R(c*_j), the correlation matrix of
+    the residuals y_i (as their packed products (n, P)) with weights
+    w_ji ∝ p_i exp(-||c*_j - c_i||^2 / (2 h^2)) (``correlation_factors``), and log det R (m,).
+    One GEMM (m, n) x (n, P) forms every query's second moment."""
+    dim = int(round((np.sqrt(8 * products.shape[1] + 1) - 1) / 2))
+    log_w = np.log(np.maximum(p, TINY_WEIGHT))[None, :] - squared_distances(
+        queries, contexts) / (2.0 * bandwidth**2)
+    log_w -= log_w.max(axis=1, keepdims=True)
+    w = np.exp(log_w)
+    w /= w.sum(axis=1, keepdims=True)
+    factors = correlation_factors(unpack_packed(w @ products, dim))
+    log_det = 2.0 * np.log(np.diagonal(factors, axis1=1, axis2=2)).sum(axis=1)
+    return factors, log_det
 
 
 def weighted_standardisation(thetas: Array, p: Array) -> tuple[Array, Array, float]:
@@ -406,9 +471,14 @@ class EagerLearner(Learner):
             fallback = 2 if self.policy is not None else 3
         else:
             self.xi = xi.copy()
-            shape = self._shape(residuals / theta_scale, p, keep, targets - gp.training_mean)
+            posterior = targets - gp.training_mean
+            shape = self._shape(residuals / theta_scale, p, keep, posterior)
+            local = None
+            if cfg.exploration_shape == "local":
+                local = LocalShape(inputs, p[keep] / p[keep].sum(), packed_products(posterior),
+                                   float(cfg.shape_bandwidth))
             self.policy = EagerPolicy(gp, mean_c, std_c, theta_mean, theta_scale,
-                                      slopes=slopes, shape=shape)
+                                      slopes=slopes, shape=shape, local_shape=local)
         control = self._control(samples, newest, theta_scale) if gp is not None else {}
         in_use = self.policy.gp.jitter if self.policy is not None else 0.0
         sparse = self.policy.gp if self.policy is not None and isinstance(
@@ -431,7 +501,7 @@ class EagerLearner(Learner):
                posterior_residuals: Array) -> Array | None:
         """The factor of R for ``exploration_shape``: from the standardised residuals around the
         prior mean (n, D) ("full"), from the kept points' residuals around the GP's posterior
-        mean ("posterior"), or None ("diagonal")."""
+        mean ("posterior"), or None ("diagonal", and "local", whose R(c) is ``LocalShape``)."""
         if self.config.exploration_shape == "full":
             return residual_correlation(standard_residuals, p)
         if self.config.exploration_shape == "posterior":
@@ -449,7 +519,8 @@ class EagerLearner(Learner):
             else float("nan")
         contexts = (self.reference_contexts - policy.context_mean) / policy.context_std
         _, variance, _ = policy.gp.predict(contexts)
-        raw = float(np.mean(constant + np.sum(np.log(theta_scale)) + 0.5 * policy.shape_log_det()
+        _, log_det_r = policy.shape_factors(contexts)
+        raw = float(np.mean(constant + np.sum(np.log(theta_scale)) + 0.5 * log_det_r
                             + 0.5 * dim * np.log(variance)))
         gamma = float(self.config.gamma_per_dim) * dim
         kappa = 1.0
@@ -475,15 +546,19 @@ class EagerLearner(Learner):
         means = policy.prior_mean(queries) + policy.theta_scale * mean_y
         q, d = means.shape
         scales = policy.exploration_scale * variance  # (Q,): kappa sigma_*^2(c*)
-        if policy.shape is None:
+        factors, log_det_r = policy.shape_factors(queries)
+        if factors is None:
             covariances = np.zeros((q, d, d))
             diag = np.arange(d)
             covariances[:, diag, diag] = scales[:, None] * policy.theta_scale**2
-        else:
+        elif policy.local_shape is None:  # one R for every query
             root = policy.theta_scale[:, None] * policy.shape
             covariances = scales[:, None, None] * (root @ root.T)
+        else:
+            root = policy.theta_scale[:, None] * factors  # diag(s) L(c*), per query
+            covariances = scales[:, None, None] * (root @ np.swapaxes(root, 1, 2))
         entropy = (0.5 * d * np.log(2.0 * np.pi * np.e * scales) + np.sum(np.log(
-            policy.theta_scale)) + 0.5 * policy.shape_log_det())
+            policy.theta_scale)) + 0.5 * log_det_r)
         return means, covariances, {
             "entropy_mean": float(entropy.mean()),
             "gp_variance_min": float(variance.min()), "gp_variance_max": float(variance.max()),
