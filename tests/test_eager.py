@@ -82,18 +82,34 @@ def test_policy_is_the_weighted_gp(rng, method):
                                    scale[j] ** 2 * (ref_std**2 + s_n**2), rtol=1e-7)
 
 
+def ask_both(rng, shape, count, **options):
+    """A learner with ``exploration_shape=shape`` and one with the diagonal shape told the same
+    memory, asked at the same ``count`` contexts: (task, learner, samples, by_shape, by_diag)."""
+    task, learner, samples = make(rng, **options, exploration_shape=shape)
+    diagonal = npss.make_learner("eager", task, **SMALL, **options, exploration_shape="diagonal")
+    learner.tell(samples), diagonal.tell(samples)
+    queries = task.sample_contexts(count, rng)
+    by_shape = learner.ask(queries, np.random.default_rng(1))
+    by_diag = diagonal.ask(queries, np.random.default_rng(1))
+    np.testing.assert_allclose(by_shape.means, by_diag.means, rtol=1e-12, atol=1e-12)
+    return task, learner, samples, by_shape, by_diag
+
+
+def assert_entropy_is_logged(proposals):
+    """The logged entropy_mean is the mean entropy of the proposals' Gaussians."""
+    sign, log_det = np.linalg.slogdet(proposals.covariances)
+    assert np.all(sign > 0)
+    dim = proposals.covariances.shape[1]
+    entropy = 0.5 * (dim * np.log(2 * np.pi * np.e) + log_det)
+    assert proposals.diagnostics["entropy_mean"] == pytest.approx(entropy.mean(), rel=1e-10)
+
+
 def test_full_shape_is_the_weighted_residual_covariance(rng):
     """exploration_shape=full: the same means as the diagonal shape, and covariances
     kappa sigma_*^2(c*) diag(s) R diag(s) with R the weighted correlation of the residuals
     (checked against numpy's weighted covariance); the logged entropy is that of the Gaussians."""
     options = {"exploration_control": "none", "gp_prior_mean": "constant"}
-    task, diagonal, samples = make(rng, **options, exploration_shape="diagonal")
-    full = npss.make_learner("eager", task, **SMALL, **options, exploration_shape="full")
-    diagonal.tell(samples), full.tell(samples)
-    queries = task.sample_contexts(10, rng)
-    by_diag = diagonal.ask(queries, np.random.default_rng(1))
-    by_full = full.ask(queries, np.random.default_rng(1))
-    np.testing.assert_allclose(by_full.means, by_diag.means, rtol=1e-12, atol=1e-12)
+    task, full, samples, by_full, by_diag = ask_both(rng, "full", 10, **options)
     p, _ = GlobalWeighting(full.config, task.context_low, task.context_high)(
         samples.contexts, samples.returns)
     reference = np.cov(samples.thetas.T, aweights=p, bias=True)  # residuals of theta_p
@@ -104,19 +120,14 @@ def test_full_shape_is_the_weighted_residual_covariance(rng):
                                    atol=1e-12)
         np.testing.assert_allclose(np.diagonal(by_full.covariances[j]),
                                    np.diagonal(by_diag.covariances[j]), rtol=1e-10)
-    sign, log_det = np.linalg.slogdet(by_full.covariances)
-    assert np.all(sign > 0)
-    entropy = 0.5 * (4 * np.log(2 * np.pi * np.e) + log_det)
-    assert by_full.diagnostics["entropy_mean"] == pytest.approx(entropy.mean(), rel=1e-10)
+    assert_entropy_is_logged(by_full)
 
 
 def test_posterior_shape_is_the_correlation_around_the_gp_mean(rng):
     """exploration_shape=posterior: R is the weighted correlation of Y minus the GP's posterior
     mean at the training contexts; the diagonal (the per-dimension variances) is unchanged."""
     options = {"exploration_control": "none", "gp_prior_mean": "constant"}
-    task, learner, samples = make(rng, **options, exploration_shape="posterior")
-    diagonal = npss.make_learner("eager", task, **SMALL, **options, exploration_shape="diagonal")
-    learner.tell(samples), diagonal.tell(samples)
+    task, learner, samples, by_shape, by_diag = ask_both(rng, "posterior", 5, **options)
     policy = learner.policy
     p, _ = GlobalWeighting(learner.config, task.context_low, task.context_high)(
         samples.contexts, samples.returns)
@@ -126,9 +137,7 @@ def test_posterior_shape_is_the_correlation_around_the_gp_mean(rng):
     std = np.sqrt(np.diagonal(second))
     np.testing.assert_allclose(policy.shape @ policy.shape.T, second / np.outer(std, std),
                                atol=1e-10)
-    queries = task.sample_contexts(5, rng)
-    by_shape = learner.ask(queries, np.random.default_rng(1)).covariances
-    by_diag = diagonal.ask(queries, np.random.default_rng(1)).covariances
+    by_shape, by_diag = by_shape.covariances, by_diag.covariances
     np.testing.assert_allclose(np.diagonal(by_shape, axis1=1, axis2=2),
                                np.diagonal(by_diag, axis1=1, axis2=2), rtol=1e-10)
     assert np.abs(by_shape - by_shape * np.eye(4)).max() > 0  # correlations are kept
@@ -175,22 +184,13 @@ def test_local_shape_follows_the_context(rng):
     shape, correlations that differ between query contexts, and the logged entropy is that of
     the Gaussians."""
     options = {"exploration_control": "none", "shape_bandwidth": 0.3}
-    task, local, samples = make(rng, **options, exploration_shape="local")
-    diagonal = npss.make_learner("eager", task, **SMALL, **options, exploration_shape="diagonal")
-    local.tell(samples), diagonal.tell(samples)
-    queries = task.sample_contexts(6, rng)
-    by_local = local.ask(queries, np.random.default_rng(1))
-    by_diag = diagonal.ask(queries, np.random.default_rng(1))
-    np.testing.assert_allclose(by_local.means, by_diag.means, rtol=1e-12, atol=1e-12)
+    _, _, _, by_local, by_diag = ask_both(rng, "local", 6, **options)
     np.testing.assert_allclose(np.diagonal(by_local.covariances, axis1=1, axis2=2),
                                np.diagonal(by_diag.covariances, axis1=1, axis2=2), rtol=1e-10)
     variances = np.diagonal(by_local.covariances, axis1=1, axis2=2)
     correlations = by_local.covariances / np.sqrt(variances[:, :, None] * variances[:, None, :])
     assert np.abs(correlations - correlations[0]).max() > 1e-3
-    sign, log_det = np.linalg.slogdet(by_local.covariances)
-    assert np.all(sign > 0)
-    entropy = 0.5 * (4 * np.log(2 * np.pi * np.e) + log_det)
-    assert by_local.diagnostics["entropy_mean"] == pytest.approx(entropy.mean(), rel=1e-10)
+    assert_entropy_is_logged(by_local)
 
 
 def test_sparse_policy_approximates_the_exact_one_and_repeats_itself(rng):
