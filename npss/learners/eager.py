@@ -325,9 +325,9 @@ def residual_correlation(standard_residuals: Array, p: Array,
 @dataclass(frozen=True)
 class LocalShape:
     """R(c) of ``exploration_shape`` "local": the kept training contexts (n, d_c, standardised),
-    their weights p (n,, sum 1), the packed products of their standardised residuals around the
-    GP's posterior mean (n, D (D + 1) / 2, ``npss.numerics.packed_products``) and the kernel
-    width h."""
+    their weights p (n,), summing to 1, the packed products of their standardised residuals
+    around the GP's posterior mean (n, D (D + 1) / 2, ``npss.numerics.packed_products``) and
+    the kernel width h."""
 
     contexts: Array
     weights: Array
@@ -345,8 +345,8 @@ def local_correlation(queries: Array, contexts: Array, p: Array, products: Array
                       bandwidth: float) -> tuple[Array, Array]:
     """Per query c*_j (m, d_c): the lower Cholesky factor of R(c*_j), the correlation matrix of
     the residuals y_i (as their packed products (n, P)) with weights
-    w_ji ∝ p_i exp(-||c*_j - c_i||^2 / (2 h^2)) (``correlation_factors``), and log det R (m,).
-    One GEMM (m, n) x (n, P) forms every query's second moment."""
+    w_ji proportional to p_i exp(-||c*_j - c_i||^2 / (2 h^2)) (``correlation_factors``), and
+    log det R (m,). One GEMM (m, n) x (n, P) forms every query's second moment."""
     dim = int(round((np.sqrt(8 * products.shape[1] + 1) - 1) / 2))
     log_w = np.log(np.maximum(p, TINY_WEIGHT))[None, :] - squared_distances(
         queries, contexts) / (2.0 * bandwidth**2)
