@@ -172,7 +172,8 @@ class EagerConfig(GlobalWeightingConfig):
     with "posterior". "local" (docs/ablations.md#sec-11, 4 trials x 500 iterations, the defaults
     otherwise): held-out distance 0.212 m against 0.330 m for the same trials with "posterior",
     exploratory collisions 0.16 against 0.18, the same held-out collision rate (0.11 / 0.10);
-    not the default because it doubles the eager iteration (0.45-0.49 s against 0.25 s)."""
+    on hole_toolbox no clear gain (2 trials); not the default because it doubles the eager
+    iteration (0.45-0.49 s against 0.25 s)."""
     shape_bandwidth: float = 0.25
     """h of ``exploration_shape`` "local", in standardised context units (a uniform context spans
     about 3.5). Default (not from the paper), docs/ablations.md#sec-11: 0.25 against 0.5, held-out
