@@ -23,6 +23,7 @@
     nice -n 5 python benchmarks/speed.py            # everything (~5 min on 2 busy cores)
     nice -n 5 python benchmarks/speed.py --quick    # n = 3000 only, fewer repeats
     nice -n 5 python benchmarks/speed.py --scaling-only --learners eager   # part 4, eager only
+    python benchmarks/speed.py --quick --csv results/speed.csv   # part 2 also as a CSV (results/)
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import argparse
 import time
 
 import numpy as np
+import pandas as pd
 from threadpoolctl import threadpool_limits
 from timing import timed  # benchmarks/timing.py, beside this script
 
@@ -234,6 +236,8 @@ def main() -> None:
                         help="comma-separated benchmark names (default: all)")
     parser.add_argument("--scaling-only", action="store_true",
                         help="only part 4 (tell + ask as n grows)")
+    parser.add_argument("--csv", metavar="PATH",
+                        help="also write the per-learner table (part 1) to this CSV file")
     args = parser.parse_args()
     repeats = 3 if args.quick else args.repeats
     names = tuple(name for name in args.learners.split(",") if name)
@@ -253,6 +257,7 @@ def main() -> None:
           f"{'iter':>7s} {'floor':>7s} {'x floor':>7s}  counts")
     cold = time_learner("memory", task, memory, repeats, dual_seed_stride=0) \
         if "memory" in names else None
+    rows = []
     for name in names:
         result = time_learner(name, task, memory, repeats)
         selection = per_iteration = 0.0
@@ -262,6 +267,11 @@ def main() -> None:
             per_iteration = selection / max(learner.config.cv_every, 1)
         total = result["total"] + per_iteration
         seconds, counts = floor(name, len(memory), task.param_dim, result, flops, exps)
+        rows.append({"learner": name, "n": len(memory), "queries": Q, "tell_s": result["tell"],
+                     "ask_s": result["ask"], "selection_s": selection,
+                     "selection_per_iteration_s": per_iteration, "iteration_s": total,
+                     "floor_s": seconds, "x_floor": total / seconds, "counts": counts,
+                     "gflops": flops / 1e9, "gexps": exps / 1e9})
         print(f"{name:11s} {result['tell']:7.3f} {result['ask']:7.3f} {selection:7.3f} "
               f"{per_iteration:7.3f} {total:7.3f} {seconds:7.3f} {total / seconds:7.1f}  {counts}"
               + (f"  (selection {per_iteration / total:.0%} of the iteration)"
@@ -272,6 +282,9 @@ def main() -> None:
                   f"{cold['dual_iters_mean']:.1f} Newton iterations instead of "
                   f"{result['dual_iters_mean']:.1f}; warm-start speed-up "
                   f"{cold['total'] / result['total']:.2f}x")
+    if args.csv:
+        pd.DataFrame(rows).to_csv(args.csv, index=False, float_format="%.6g")
+        print(f"wrote {args.csv}")
     print("truncated locality (the dense layout is kept; what a truncated one would gain):")
     for line in truncation_table(task, memory):
         print(line)

@@ -19,10 +19,10 @@ def _g(value: float, digits: int) -> str:
     return f"{value:.{digits}g}"
 
 
-def _table_rows(report: str, heading: str) -> dict[str, str]:
-    """learner -> table row below ``heading`` in REPORT.md."""
+def _table_rows(report: str, heading: str, span: int = 12) -> dict[str, str]:
+    """learner -> table row within ``span`` lines below ``heading`` in REPORT.md."""
     lines = report.split(heading, 1)[1].splitlines()
-    rows = [line for line in lines[:12]
+    rows = [line for line in lines[:span]
             if line.startswith("| ") and not line.startswith("| learner")]
     return {row.split("|")[1].strip(): row for row in rows}
 
@@ -53,6 +53,21 @@ def test_report_tables_quote_the_summary(task: str) -> None:
         assert f"| {_g(r.wall_time_s, 5)} |" in times[learner]
         assert r.trials == 5 and r.incomplete_trials == 0 and math.isfinite(r.wall_time_s)
         assert r.final_iteration == FINAL_ITERATION[task]
+
+
+def test_report_quotes_the_speed_benchmark() -> None:
+    """The floor table of REPORT.md is results/speed.csv (``benchmarks/speed.py --csv``)."""
+    speed_path = RESULTS / "speed.csv"
+    if not speed_path.exists():
+        pytest.skip(f"{speed_path} not in this checkout")
+    speed = pd.read_csv(speed_path)
+    report = (RESULTS / "REPORT.md").read_text(encoding="utf-8")
+    rows = _table_rows(report, "## Time per iteration against the arithmetic floor", span=20)
+    assert set(rows) == set(speed.learner)
+    for _, r in speed.iterrows():
+        cells = [_g(r[key], 3) for key in ("tell_s", "ask_s", "selection_per_iteration_s",
+                                            "iteration_s", "floor_s", "x_floor")]
+        assert rows[r.learner] == f"| {r.learner} | " + " | ".join(cells) + f" | {r.counts} |"
 
 
 @pytest.mark.slow
