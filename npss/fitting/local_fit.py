@@ -12,9 +12,9 @@ hybrid) and the locality q (Q, n)::
     S = sum_i p_i r_i r_i^T around the new fit,  Sigma_old(c*) = sum_{i in G} q_i Sigma_i / q(G)
     Sigma* = CECER(S, Sigma_old(c*), gamma)
 
-G, the reference set of the entropy bound (``entropy_reference``), is the newest generation of
-the memory, the samples the previous policy drew ("previous", the default), or every stored sample
-("memory", the reconstruction of the local CECER papers); see ``LocalFitConfig``.
+G, the reference set of the entropy bound (``entropy_reference``), is every stored sample
+("memory", the reconstruction of the local CECER papers, the default) or the newest generation of
+the memory, the samples the previous policy drew ("previous"); see ``LocalFitConfig``.
 ``GenerationTracker`` finds the newest generation from consecutive memories.
 
 The query-independent rows x_i give the same slope and mean as the query-centred form because the
