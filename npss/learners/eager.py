@@ -62,7 +62,7 @@ from npss.numerics import unpack as unpack_packed
 from npss.preprocessing import standardise_contexts
 from npss.samples import Array, Samples
 from npss.weighting.global_weighting import GlobalWeighting, GlobalWeightingConfig
-from npss.weighting.locality import squared_distances
+from npss.weighting.locality import normalise_log_weights, squared_distances
 
 #: Contexts (drawn once, seeded) at which the controlled exploration compares entropies.
 REFERENCE_CONTEXTS = 500
@@ -270,15 +270,15 @@ class EagerPolicy:
     """The data of R(c) for ``exploration_shape`` "local" (None otherwise)."""
 
     def shape_factors(self, standard_contexts: Array) -> tuple[Array | None, Array]:
-        """The lower Cholesky factors of R at standardised contexts (m, d_c): (m, D, D), or None
-        for R = I; and log det R (m,)."""
+        """The lower Cholesky factor of R at standardised contexts (m, d_c): one (D, D) for every
+        context ("full", "posterior"), one per context (m, D, D) ("local"), or None for R = I;
+        and log det R (m,)."""
         m = standard_contexts.shape[0]
         if self.local_shape is not None:
             return self.local_shape.factors(standard_contexts)
         if self.shape is None:
             return None, np.zeros(m)
-        log_det = float(2.0 * np.log(np.diagonal(self.shape)).sum())
-        return np.broadcast_to(self.shape, (m, *self.shape.shape)), np.full(m, log_det)
+        return self.shape, np.full(m, 2.0 * np.log(np.diagonal(self.shape)).sum())
 
     def prior_mean(self, standard_contexts: Array) -> Array:
         """The GP's prior mean at standardised contexts (m, d_c): (m, D)."""
@@ -351,9 +351,7 @@ def local_correlation(queries: Array, contexts: Array, p: Array, products: Array
     dim = int(round((np.sqrt(8 * products.shape[1] + 1) - 1) / 2))
     log_w = np.log(np.maximum(p, TINY_WEIGHT))[None, :] - squared_distances(
         queries, contexts) / (2.0 * bandwidth**2)
-    log_w -= log_w.max(axis=1, keepdims=True)
-    w = np.exp(log_w)
-    w /= w.sum(axis=1, keepdims=True)
+    _, w, _ = normalise_log_weights(log_w)
     factors = correlation_factors(unpack_packed(w @ products, dim))
     log_det = 2.0 * np.log(np.diagonal(factors, axis1=1, axis2=2)).sum(axis=1)
     return factors, log_det
@@ -472,12 +470,8 @@ class EagerLearner(Learner):
             fallback = 2 if self.policy is not None else 3
         else:
             self.xi = xi.copy()
-            posterior = targets - gp.training_mean
-            shape = self._shape(residuals / theta_scale, p, keep, posterior)
-            local = None
-            if cfg.exploration_shape == "local":
-                local = LocalShape(inputs, p[keep] / p[keep].sum(), packed_products(posterior),
-                                   float(cfg.shape_bandwidth))
+            shape, local = self._shape(residuals / theta_scale, p, keep, inputs,
+                                       targets - gp.training_mean)
             self.policy = EagerPolicy(gp, mean_c, std_c, theta_mean, theta_scale,
                                       slopes=slopes, shape=shape, local_shape=local)
         control = self._control(samples, newest, theta_scale) if gp is not None else {}
@@ -498,16 +492,22 @@ class EagerLearner(Learner):
             **control,
         }
 
-    def _shape(self, standard_residuals: Array, p: Array, keep: np.ndarray,
-               posterior_residuals: Array) -> Array | None:
-        """The factor of R for ``exploration_shape``: from the standardised residuals around the
-        prior mean (n, D) ("full"), from the kept points' residuals around the GP's posterior
-        mean ("posterior"), or None ("diagonal", and "local", whose R(c) is ``LocalShape``)."""
-        if self.config.exploration_shape == "full":
-            return residual_correlation(standard_residuals, p)
-        if self.config.exploration_shape == "posterior":
-            return residual_correlation(posterior_residuals, p[keep] / p[keep].sum())
-        return None
+    def _shape(self, standard_residuals: Array, p: Array, keep: np.ndarray, inputs: Array,
+               posterior_residuals: Array) -> tuple[Array | None, LocalShape | None]:
+        """R for ``exploration_shape``, as (the factor of one R, the data of R(c)): from the
+        standardised residuals around the prior mean (n, D) ("full"), from the kept points'
+        (``inputs``, their standardised contexts) residuals around the GP's posterior mean, one R
+        ("posterior") or one per context ("local"); (None, None) for "diagonal"."""
+        shape = self.config.exploration_shape
+        if shape == "full":
+            return residual_correlation(standard_residuals, p), None
+        kept = p[keep] / p[keep].sum()
+        if shape == "posterior":
+            return residual_correlation(posterior_residuals, kept), None
+        if shape == "local":
+            return None, LocalShape(inputs, kept, packed_products(posterior_residuals),
+                                    float(self.config.shape_bandwidth))
+        return None, None
 
     def _control(self, samples: Samples, newest: int, theta_scale: Array) -> dict[str, float]:
         """Set kappa of the new policy from the ``newest`` rows of the memory (module
@@ -552,12 +552,9 @@ class EagerLearner(Learner):
             covariances = np.zeros((q, d, d))
             diag = np.arange(d)
             covariances[:, diag, diag] = scales[:, None] * policy.theta_scale**2
-        elif policy.local_shape is None:  # one R for every query
-            root = policy.theta_scale[:, None] * policy.shape
-            covariances = scales[:, None, None] * (root @ root.T)
         else:
-            root = policy.theta_scale[:, None] * factors  # diag(s) L(c*), per query
-            covariances = scales[:, None, None] * (root @ np.swapaxes(root, 1, 2))
+            root = policy.theta_scale[:, None] * factors  # diag(s) L, (D, D) or per query
+            covariances = scales[:, None, None] * (root @ np.swapaxes(root, -1, -2))
         entropy = (0.5 * d * np.log(2.0 * np.pi * np.e * scales) + np.sum(np.log(
             policy.theta_scale)) + 0.5 * log_det_r)
         return means, covariances, {
