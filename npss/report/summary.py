@@ -67,7 +67,7 @@ def curves_table(df: pd.DataFrame) -> pd.DataFrame:
     table = table.assign(_order=table.label.map(order)).sort_values(
         ["task", "_order", "run", "trial", "iteration"], kind="stable")
     table = table.drop(columns=["learner", "_order"]).rename(columns={"label": "learner"})
-    for key in ("seed", "trial", "iteration", "rollouts"):
+    for key in CURVE_KEYS:
         if key in table and np.isfinite(table[key].to_numpy()).all():
             table[key] = table[key].astype(np.int64)
     times = [c for c in PHASES if c in table]
