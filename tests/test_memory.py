@@ -5,6 +5,8 @@ reference and robustness tests run for both learners."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 from scipy.optimize import brentq, minimize
@@ -144,6 +146,41 @@ def test_contract_shapes_keys_determinism_and_chunking(name: str) -> None:
     assert set(small.diagnostics) == set(first.diagnostics)
 
 
+@pytest.mark.parametrize("name", LOCAL_LEARNERS)
+def test_query_threads_give_the_numbers_of_one_thread(name: str) -> None:
+    """Chunks processed on several threads: the same proposals, means and diagnostics bit for bit
+    as one chunk after the other, and phase times that still add up to no more than the ask."""
+    task = npss.make_task("quadratic", param_dim=4, context_dim=2)
+    samples = memory_samples(task, 300, seed=1)
+    contexts = task.sample_contexts(70, np.random.default_rng(2))
+    runs = {}
+    for threads in (1, 3):
+        learner = make(name, task, query_chunk=16, query_threads=threads)
+        learner.tell(samples)
+        start = time.perf_counter()
+        proposals = learner.ask(contexts, np.random.default_rng(3))
+        elapsed = time.perf_counter() - start
+        runs[threads] = proposals, learner.predict_mean(contexts)
+        phases = proposals.diagnostics["t_weighting"] + proposals.diagnostics["t_fitting"]
+        assert 0 < phases <= elapsed
+    (one, one_means), (three, three_means) = runs[1], runs[3]
+    np.testing.assert_array_equal(three.thetas, one.thetas)
+    np.testing.assert_array_equal(three.covariances, one.covariances)
+    np.testing.assert_array_equal(three_means, one_means)
+    np.testing.assert_array_equal(one_means, one.means)
+    for key, value in one.diagnostics.items():
+        if not key.startswith("t_"):
+            assert three.diagnostics[key] == value, key
+
+
+@pytest.mark.parametrize(("name", "key"), [("memory", "fit_threads"), ("memory", "dual_threads"),
+                                           ("hybrid", "fit_threads")])
+def test_query_threads_need_one_blas_thread_per_chunk(name: str, key: str) -> None:
+    task = npss.make_task("quadratic")
+    with pytest.raises(ValueError, match=f"learner.{key} must then be 1"):
+        npss.make_learner(name, task, query_threads=2, **{key: 2})
+
+
 def assert_proper(proposals) -> None:
     assert np.all(np.isfinite(proposals.thetas)) and np.all(np.isfinite(proposals.covariances))
     np.linalg.cholesky(proposals.covariances)
@@ -206,8 +243,8 @@ def test_memory_one_point_neighbourhood_is_flagged() -> None:
 
 @pytest.mark.parametrize(
     ("key", "value"),
-    [("epsilon", -1.0), ("gamma_per_dim", -0.1), ("query_chunk", 0), ("bandwidth", 0.0),
-     ("ridge_scale", -1.0)],
+    [("epsilon", -1.0), ("gamma_per_dim", -0.1), ("query_chunk", 0), ("query_threads", 0),
+     ("bandwidth", 0.0), ("ridge_scale", -1.0)],
 )
 def test_config_validation_names_the_key(key: str, value: float) -> None:
     task = npss.make_task("quadratic")

@@ -24,8 +24,9 @@ by all queries.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
-from contextlib import AbstractContextManager
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -69,9 +70,23 @@ class LocalFitConfig:
     """Slope ridge rho = ridge_scale * tr(G_slope) / d_c. Default (not from the paper): scale-aware,
     keeps the 1 + d_c normal equations regular for collinear neighbourhoods
     (docs/algorithms.md#sec-9 item 6)."""
-    query_chunk: int = 600
+    query_chunk: int = 300
     """Queries processed together; bounds memory at ~5 (query_chunk x n) float64 arrays. Default
-    (not from the paper): all 600 hole-reaching queries at once (14 MB per array at n = 3000)."""
+    (not from the paper): the 600 hole-reaching queries in two chunks (7 MB per array at n =
+    3000), so that ``query_threads`` = 2 can run them in parallel. On one thread chunks of 300
+    and 600 take the same time within the noise (measured, memory learner on the hole task:
+    median ``t_iteration`` of iterations 11-30 0.305 s against 0.312 s; its ask on a memory
+    after 150 iterations 0.256-0.279 s against 0.261-0.264 s). The chunks do not change the
+    numbers beyond the dual's tolerance (the Newton iterations of a chunk's rows share their
+    matrix products: the memory learner's thetas moved by 1e-8 in that ask, the hybrid's not at
+    all)."""
+    query_threads: int = 1
+    """Threads that process the query chunks at once (1: one chunk after the other). numpy and
+    LAPACK release the GIL, so on a machine with idle cores the chunks run in parallel, with the
+    same numbers as one after the other; each chunk's BLAS calls stay on one thread
+    (``fit_threads`` and the memory learner's ``dual_threads`` must then be 1). Default (not from
+    the paper): 1, because parallel trials (a Hydra multirun on a few cores) already keep every
+    core busy (docs/algorithms.md#sec-8.2)."""
     jitter_scale: float = 1e-10
     """Jitter delta = jitter_scale * tr(Sigma_old) / D, only if the Cholesky of Sigma_old(c*) fails.
     Default (not from the paper), docs/algorithms.md#sec-9 item 7 (Sigma* is jittered by
@@ -144,7 +159,7 @@ class LocalFitConfig:
                     "moment_weight_floor"):
             if not float(getattr(self, key)) >= 0:
                 raise ValueError(f"learner.{key} must be >= 0, got {getattr(self, key)}")
-        for key in ("query_chunk", "cecer_bisection_steps"):
+        for key in ("query_chunk", "query_threads", "cecer_bisection_steps"):
             if int(getattr(self, key)) < 1:
                 raise ValueError(f"learner.{key} must be >= 1, got {getattr(self, key)}")
         if self.entropy_reference not in ENTROPY_REFERENCES:
@@ -164,6 +179,9 @@ class LocalFitConfig:
                              f"got {self.entropy_rule!r}")
         if int(self.fit_threads) < 0:
             raise ValueError(f"learner.fit_threads must be >= 0, got {self.fit_threads}")
+        if int(self.query_threads) > 1 and int(self.fit_threads) != 1:
+            raise ValueError("learner.query_threads > 1 runs every query chunk on one BLAS "
+                             f"thread: learner.fit_threads must then be 1, got {self.fit_threads}")
         parent = getattr(super(), "__post_init__", None)
         if parent is not None:
             parent()
@@ -420,31 +438,55 @@ def concatenate_policies(parts: list[LocalPolicies]) -> LocalPolicies:
     )
 
 
+def map_chunks(function: Callable[[slice], Any], count: int, size: int, threads: int) -> list:
+    """``function(rows)`` for the consecutive query chunks of range(count) (``query_chunks``), in
+    order: one after the other, or on ``threads`` threads when there are several chunks (numpy
+    and LAPACK release the GIL, so the chunks then run in parallel; each chunk's arithmetic is the
+    same either way)."""
+    chunks = query_chunks(count, size)
+    if int(threads) <= 1 or len(chunks) <= 1:
+        return [function(rows) for rows in chunks]
+    with ThreadPoolExecutor(min(int(threads), len(chunks))) as pool:
+        return list(pool.map(function, chunks))
+
+
 def fit_queries(
     memory: MemoryArrays,
     queries: Array,
     config: Any,
     min_ess: float,
     weigh: Callable[[Locality], tuple[Array, dict[str, Array]]],
-    timer: Callable[[str], AbstractContextManager[None]],
     weighting_phase: str,
-) -> tuple[LocalPolicies, dict[str, Array]]:
+) -> tuple[LocalPolicies, dict[str, Array], dict[str, float]]:
     """The per-query part of the memory-based and hybrid learners for box-normalised queries
-    (Q, d_c), ``config.query_chunk`` at a time: the adaptive locality and the learner's fit
-    weights ``weigh(locality) -> (P (m, n), per-query diagnostic arrays)``, timed as
-    ``weighting_phase``, then the local fit, timed as ``t_fitting``. The two learners differ only
-    in ``weigh`` (a local dual, or the global weights times the locality) and in where that
-    step counts. Returns the joined policies and the per-query arrays joined over the chunks."""
-    parts, records = [], []
-    for rows in query_chunks(queries.shape[0], config.query_chunk):
-        with timer(weighting_phase):
-            locality = adaptive_locality(queries[rows], memory.contexts, config, min_ess)
-            weights, record = weigh(locality)
-        with timer("t_fitting"):
-            parts.append(fit_local(memory, weights, locality.q, queries[rows], config))
-        records.append(record)
+    (Q, d_c), ``config.query_chunk`` at a time on ``config.query_threads`` threads: the adaptive
+    locality and the learner's fit weights ``weigh(locality) -> (P (m, n), per-query diagnostic
+    arrays)``, timed as ``weighting_phase``, then the local fit, timed as ``t_fitting``. The two
+    learners differ only in ``weigh`` (a local dual, or the global weights times the locality) and
+    in where that step counts. Returns the joined policies, the per-query arrays joined over the
+    chunks, and the wall time of each phase (s): with several threads, the chunks' phase times
+    are summed and scaled to the wall time of the whole loop, so the phases still add up to it."""
+
+    def chunk(rows: slice) -> tuple[LocalPolicies, dict[str, Array], float, float]:
+        start = time.perf_counter()
+        locality = adaptive_locality(queries[rows], memory.contexts, config, min_ess)
+        weights, record = weigh(locality)
+        middle = time.perf_counter()
+        policies = fit_local(memory, weights, locality.q, queries[rows], config)
+        return policies, record, middle - start, time.perf_counter() - middle
+
+    start = time.perf_counter()
+    results = map_chunks(chunk, queries.shape[0], config.query_chunk, config.query_threads)
+    wall = time.perf_counter() - start
+    weighting, fitting = sum(r[2] for r in results), sum(r[3] for r in results)
+    if int(config.query_threads) > 1 and len(results) > 1 and weighting + fitting > 0:
+        scale = wall / (weighting + fitting)
+        weighting, fitting = weighting * scale, fitting * scale
+    times = {weighting_phase: weighting}
+    times["t_fitting"] = times.get("t_fitting", 0.0) + fitting
+    records = [r[1] for r in results]
     joined = {key: np.concatenate([record[key] for record in records]) for key in records[0]}
-    return concatenate_policies(parts), joined
+    return concatenate_policies([r[0] for r in results]), joined, times
 
 
 def fit_query_means(
@@ -455,13 +497,16 @@ def fit_query_means(
     weigh: Callable[[Locality], tuple[Array, dict[str, Array]]],
 ) -> Array:
     """The local means alone (Q, D) for box-normalised queries (Q, d_c), ``config.query_chunk``
-    at a time: ``fit_queries`` without the covariances (Sigma_old, CECER), untimed."""
-    means = []
-    for rows in query_chunks(queries.shape[0], config.query_chunk):
+    at a time on ``config.query_threads`` threads: ``fit_queries`` without the covariances
+    (Sigma_old, CECER), untimed."""
+
+    def chunk(rows: slice) -> Array:
         locality = adaptive_locality(queries[rows], memory.contexts, config, min_ess)
         weights, _ = weigh(locality)
-        means.append(fit_local_means(memory, weights, queries[rows], config))
-    return np.concatenate(means)
+        return fit_local_means(memory, weights, queries[rows], config)
+
+    return np.concatenate(map_chunks(chunk, queries.shape[0], config.query_chunk,
+                                     config.query_threads))
 
 
 FIT_DIAGNOSTICS = (

@@ -95,6 +95,11 @@ class Timer:
         finally:
             self.times[key] += time.perf_counter() - start
 
+    def add(self, times: dict[str, float]) -> None:
+        """Add phase times measured elsewhere (s per key)."""
+        for key, seconds in times.items():
+            self.times[key] += seconds
+
 
 class Learner(ABC):
     """Base class: validation, the prior before the first ``tell``, diagnostics bookkeeping.

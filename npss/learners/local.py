@@ -89,8 +89,9 @@ class LocallyWeightedLearner(Learner):
         with blas_threads(self.config.fit_threads):
             with timer(self.weighting_phase):
                 self._prepare_queries(queries, min_ess)
-            policies, records = fit_queries(self.memory, queries, self.config, min_ess,
-                                            self._fit_weights, timer, self.weighting_phase)
+            policies, records, times = fit_queries(self.memory, queries, self.config, min_ess,
+                                                   self._fit_weights, self.weighting_phase)
+        timer.add(times)
         diagnostics = self._weighting_diagnostics(records)
         return policies.mean, policies.covariance, {**diagnostics, **fit_diagnostics(policies)}
 

@@ -109,6 +109,9 @@ class LocalDualConfig:
                 raise ValueError(f"learner.{key} must be >= 1, got {getattr(self, key)}")
         if int(self.dual_threads) < 0:
             raise ValueError(f"learner.dual_threads must be >= 0, got {self.dual_threads}")
+        if int(getattr(self, "query_threads", 1)) > 1 and int(self.dual_threads) != 1:
+            raise ValueError("learner.query_threads > 1 runs every query chunk on one BLAS thread:"
+                             f" learner.dual_threads must then be 1, got {self.dual_threads}")
         if self.return_transform not in RETURN_TRANSFORMS:
             raise ValueError(f"learner.return_transform must be one of {RETURN_TRANSFORMS}, "
                              f"got {self.return_transform!r}")
