@@ -21,8 +21,10 @@ collides if some P_k satisfies one of the strict conditions
 3. A condition holds for some grid point iff the index ranges of its predicates intersect.
 4. Filters. Every condition needs y_k < 0 (d > 0), and y_k is monotone, so only links with
    y_0 < 0 or y_{K-1} < 0 are examined at all; the others are collision-free. The end points
-   k = 0 and k = K - 1 are grid points, so a link whose end point satisfies a condition collides;
-   only the remaining links (an end point in the hole) need steps 1-3.
+   k = 0 and k = K - 1 are grid points, so a link whose end point satisfies a condition collides.
+   The strip L < x < R, y > -d is convex and free of collisions, so a link whose end points both
+   lie in it by a margin far above rounding (``STRIP_MARGIN``) does not collide; only the
+   remaining links need steps 1-3.
 
 Self-collision (``_check_self_collision``): a joint limit q_j > pi or q_j < -pi, or two
 non-adjacent links intersecting under fancy-gym's ccw rule with its 1e-12 threshold.
@@ -35,6 +37,12 @@ from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
+
+#: Margin (m) by which both end points of a link must lie inside the hole's strip above the floor
+#: for the link to be collision-free without the range test (step 4 of the module docstring): the
+#: sampled points fl(a + fl(s_k v)) are within ~1e-15 m of the exact segment, which lies in the
+#: convex strip with at least the end points' margin.
+STRIP_MARGIN = 1e-9
 
 #: fancy-gym's ``ccw`` threshold (utils.py); orientation values at or below it count as "not ccw".
 CCW_THRESHOLD = 1e-12
@@ -144,10 +152,15 @@ def wall_collisions(
     floor = -np.broadcast_to(depth, shape)[index]
     # The end points are grid points: most links are decided by them alone.
     hit = np.zeros(ax.shape, dtype=bool)
+    inside = np.ones(ax.shape, dtype=bool)
     for k in (0, points_per_link - 1):
         x, y = ax + s[k] * vx, ay + s[k] * vy
         hit |= ((x < left) | (x > right)) & (y < 0) | (x > left) & (x < right) & (y < floor)
-    todo = np.flatnonzero(~hit)
+        margin = STRIP_MARGIN
+        inside &= (x > left + margin) & (x < right - margin) & (y > floor + margin)
+    # Both end points inside the strip L < x < R, y > -d (convex, free of collisions) by a margin
+    # far above rounding: so is every sampled point of the link, and it needs no range test.
+    todo = np.flatnonzero(~hit & ~inside)
     ax, ay, vx, vy = ax[todo], ay[todo], vx[todo], vy[todo]
     left, right, floor = left[todo], right[todo], floor[todo]
     y_ground = predicate_range(ay, vy, np.zeros_like(ay), False, s)

@@ -78,6 +78,30 @@ def test_analytic_wall_test_equals_sampling_on_boundary_links():
     assert 0.2 < expected.mean() < 0.8
 
 
+def test_links_in_the_strip_above_the_floor_are_free_whatever_their_margin():
+    """Both end points in L < x < R, y > -d, some within rounding of an edge or the floor: the
+    strip is convex, so no sampled point collides, on the shortcut (margin > STRIP_MARGIN) and on
+    the range test (closer)."""
+    rng = np.random.default_rng(3)
+    n = 100_000
+    left, right, depth = rng.uniform(0.5, 2.0, n), None, rng.uniform(0.5, 1.5, n)
+    right = left + rng.uniform(0.1, 0.4, n)
+    margin = 10.0 ** rng.uniform(-15, -3, (2, n))
+    ends = []
+    for k in range(2):
+        x = rng.uniform(left, right)
+        y = rng.uniform(-depth, 1.0)
+        edge = rng.integers(0, 3, n)  # pull one coordinate to within the margin of an edge
+        x = np.where(edge == 0, left + margin[k], np.where(edge == 1, right - margin[k], x))
+        y = np.where(edge == 2, -depth + margin[k], y)
+        ends.append(np.stack([x, y]))
+    starts, vectors = ends[0], ends[1] - ends[0]
+    expected = sampled_wall(starts, vectors, left, right, depth)
+    np.testing.assert_array_equal(wall_collisions(starts, vectors, left, right, depth, K),
+                                  expected)
+    assert not expected.any()
+
+
 def test_analytic_wall_test_keeps_the_batch_shape_and_other_point_counts():
     rng = np.random.default_rng(1)
     starts, vectors, left, right, depth = boundary_links(rng, 6 * 7 * 50)
