@@ -8,7 +8,8 @@
    iterations), the held-out selection separately (``GlobalWeighting.select``, amortised over
    ``cv_every`` iterations), and the floor estimate from the FLOP and exp counts of
    docs/algorithms.md#sec-8.1 at the measured rates; for the memory learner also with cold duals
-   (``dual_seed_stride=0``, no warm starts) and the speed-up of the warm starts.
+   (``dual_seed_stride=0``, no warm starts) and the speed-up of the warm starts; for the memory
+   and hybrid learners also on ``THREADS`` query threads (``learner.query_threads``).
 3. The dense-vs-truncated locality: the fraction of (query, sample) entries a truncation of the
    locality (or of the memory learner's fit weights) at T nats below the row maximum would keep,
    the mass it would drop, how many samples per query carry all but 1e-3 / 1e-6 of the mass, and
@@ -54,6 +55,8 @@ VARIANTS = {"eager-m300": ("eager", {"gp_method": "sparse", "gp_inducing_points"
                                      "gp_inducing_tolerance": 0.0}),
             "eager-exact": ("eager", {"gp_method": "exact"})}
 Q, N_SCALING = 600, (3000, 10000, 30000)
+#: ``learner.query_threads`` of the threaded memory and hybrid rows (the 2-core machine's cores).
+THREADS = 2
 #: Reference contexts at which the eager learner's exploration control predicts in every tell.
 EAGER_REFERENCE = 500
 
@@ -282,6 +285,11 @@ def main() -> None:
                   f"{cold['dual_iters_mean']:.1f} Newton iterations instead of "
                   f"{result['dual_iters_mean']:.1f}; warm-start speed-up "
                   f"{cold['total'] / result['total']:.2f}x")
+        if name in ("memory", "hybrid"):
+            threaded = time_learner(name, task, memory, repeats, query_threads=THREADS)
+            print(f"{'  threads':11s} {threaded['tell']:7.3f} {threaded['ask']:7.3f} {'':7s} "
+                  f"{'':7s} {threaded['total']:7.3f}  query_threads={THREADS} (the same "
+                  f"numbers): speed-up {result['total'] / threaded['total']:.2f}x")
     if args.csv:
         pd.DataFrame(rows).to_csv(args.csv, index=False, float_format="%.6g")
         print(f"wrote {args.csv}")
