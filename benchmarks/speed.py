@@ -133,11 +133,13 @@ def time_selection(name: str, task, memory: Samples, repeats: int) -> float:
 
 
 def floor(name: str, n: int, dim: int, diagnostics: dict[str, float], flops: float,
-          exps: float) -> tuple[float, str]:
+          exps: float, inputs: int = 4) -> tuple[float, str]:
     """Seconds of the FLOP and exp counts of one tell + ask (docs/algorithms.md#sec-8.1) at the
-    measured rates, and the counts as text."""
+    measured rates, and the counts as text; ``inputs`` is the local regression's width (1 + d_c,
+    or 1 + 2 d_c with ``local_features`` = "squares"), the local dual's is 1 + d_c = 4."""
     k, packed, width = 4, dim * (dim + 1) // 2, dim + 1
-    fit = 2 * Q * n * (k * k + k * width + width * (width + 1) // 2 + packed)  # steps 3-5
+    fit = 2 * Q * n * (inputs * inputs + inputs * width + width * (width + 1) // 2
+                       + packed)  # steps 3-5
     fit += Q * (2 * dim**3 + 50 * 2 * dim)  # step 6: whitening, eigvalsh, bisection (~)
     locality = Q * n  # one exp per (query, sample)
     if name == "memory":
@@ -269,7 +271,10 @@ def main() -> None:
             selection = time_selection(name, task, memory, max(1, repeats // 2))
             per_iteration = selection / max(learner.config.cv_every, 1)
         total = result["total"] + per_iteration
-        seconds, counts = floor(name, len(memory), task.param_dim, result, flops, exps)
+        context_dim = memory.contexts.shape[1]
+        squares = getattr(make(name, task).config, "local_features", "linear") == "squares"
+        seconds, counts = floor(name, len(memory), task.param_dim, result, flops, exps,
+                                1 + context_dim * (2 if squares else 1))
         rows.append({"learner": name, "n": len(memory), "queries": Q, "tell_s": result["tell"],
                      "ask_s": result["ask"], "selection_s": selection,
                      "selection_per_iteration_s": per_iteration, "iteration_s": total,

@@ -1,6 +1,7 @@
 """Hole-reaching smoke test: with the entropy bound taken against the previous policy, the
 exploration contracts fast enough that the exploratory collision rate falls from its peak within
-a short run (one narrow hole, a small memory). The default, published rule contracts more slowly
+a short run (one narrow hole, a small memory; the local dual and fit of the papers, epsilon 1
+and linear features). The default, published rule contracts more slowly
 (it learns better over the paper's 500 iterations of many contexts, docs/ablations.md section 9)
 and does not pass this check."""
 
@@ -20,7 +21,8 @@ SCHEDULE = Schedule(initial=300, per_iteration=60, keep=300, iterations=30, eval
 def collision_rates(seed: int) -> np.ndarray:
     config = RunConfig(task="hole", learner="memory", task_options=TASK,
                        learner_options={"gamma_per_dim": 0.05, "entropy_reference": "previous",
-                                        "entropy_target": "entropy"}, schedule=SCHEDULE, trials=1,
+                                        "entropy_target": "entropy", "epsilon": 1.0,
+                                        "local_features": "linear"}, schedule=SCHEDULE, trials=1,
                        seed=seed, log_episodes=False, progress=False)
     return np.array([step.row["collided_mean"] for step in run_trial(config, 0)])
 

@@ -31,7 +31,8 @@ def test_flat_locality_hybrid_equals_memory(param_dim: int) -> None:
     (docs/algorithms.md#sec-7)."""
     task = npss.make_task("quadratic", param_dim=param_dim, context_dim=3)
     samples = memory_samples(task, 300, seed=0)
-    flat = dict(bandwidth=1e8, adapt_bandwidth=False, epsilon=0.5, gamma_per_dim=0.02)
+    flat = dict(bandwidth=1e8, adapt_bandwidth=False, epsilon=0.5, gamma_per_dim=0.02,
+                local_features="linear")
     memory = npss.make_learner("memory", task, **flat)
     hybrid = npss.make_learner("hybrid", task, features="linear", dual_gtol=1e-10, **flat)
     memory.tell(samples)

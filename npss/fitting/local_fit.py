@@ -8,7 +8,9 @@ Given fit weights P (Q, n) (the local REPS weights p for the memory learner, u =
 hybrid) and the locality q (Q, n)::
 
     x_i = [1, c^_i - c-bar],  beta = (X^T P X + rho J)^{-1} X^T P Theta,  mu(c*) = beta^T x*
-    rho = ridge_scale tr(sum_i p_i (c^_i - c^*)(c^_i - c^*)^T) / d_c      (slope only)
+    rho = ridge_scale tr(sum_i p_i (x_i - x*)(x_i - x*)^T) / k'     (k' non-constant features)
+
+(``local_features`` = "squares" appends the squares (c^_i - c-bar)^2 of each coordinate to x_i.)
     S = sum_i p_i r_i r_i^T around the new fit,  Sigma_old(c*) = sum_{i in G} q_i Sigma_i / q(G)
     Sigma* = CECER(S, Sigma_old(c*), gamma)
 
@@ -49,6 +51,7 @@ from npss.weighting.locality import Locality, adaptive_locality
 ENTROPY_REFERENCES = ("previous", "memory")
 ENTROPY_TARGETS = ("covariance", "entropy")
 ENTROPY_RULES = ("bound", "schedule")
+LOCAL_FEATURES = ("linear", "squares")
 
 
 @dataclass(frozen=True)
@@ -66,6 +69,16 @@ class LocalFitConfig:
     (docs/ablations.md, section 9: 0.006 then tracks the default rule). On cart-pole (2 trials
     x 100 iterations, previous-policy rule) the final exploratory return was 496.7 (memory) and
     499.6 (hybrid) at 0.02 but 488.2 and 489.4 at 0.01."""
+    local_features: str = "linear"
+    """Inputs x of the local regression of theta on the context: "linear", [1, c^ - c-bar] (the
+    locally weighted linear Gaussian of the papers), or "squares", [1, c^ - c-bar, (c^ -
+    c-bar)^2] with the square of each coordinate (no products), a local model whose mean can
+    bend within the kernel window. Default (not from the paper): linear. Measured
+    (docs/ablations.md#sec-12, 2 trials x 500 iterations of hole reaching): squares brought the
+    hybrid's held-out distance to 0.014 / 0.013 m against 0.046 / 0.063 m at the same held-out
+    return, with slightly more exploratory collisions (0.18 / 0.19 against 0.15 / 0.16); the
+    memory learner's to 0.011-0.16 m with up to 49 % held-out successes but more collisions;
+    on cart-pole the hybrid ended at 479.7 / 483.4 against 480.5 / 493.0."""
     ridge_scale: float = 1e-4
     """Slope ridge rho = ridge_scale * tr(G_slope) / d_c. Default (not from the paper): scale-aware,
     keeps the 1 + d_c normal equations regular for collinear neighbourhoods
@@ -174,6 +187,9 @@ class LocalFitConfig:
         if not (float(self.cecer_max_expansion) == 0.0 or float(self.cecer_max_expansion) >= 1.0):
             raise ValueError("learner.cecer_max_expansion must be 0 (no limit) or >= 1, got "
                              f"{self.cecer_max_expansion}")
+        if self.local_features not in LOCAL_FEATURES:
+            raise ValueError(f"learner.local_features must be one of {LOCAL_FEATURES}, "
+                             f"got {self.local_features!r}")
         if self.entropy_rule not in ENTROPY_RULES:
             raise ValueError(f"learner.entropy_rule must be one of {ENTROPY_RULES}, "
                              f"got {self.entropy_rule!r}")
@@ -205,6 +221,7 @@ class MemoryArrays:
     packed_covariances: Array
     newest: int = 0
     log_dets: Array | None = None
+    local_features: str = "linear"
 
 
 @dataclass(frozen=True)
@@ -227,14 +244,15 @@ class LocalPolicies:
 
 def prepare_memory(
     samples: Samples, low: Array, high: Array, newest: int | None = None,
-    log_dets: str | None = None, return_transform: str = "none",
+    log_dets: str | None = None, return_transform: str = "none", local_features: str = "linear",
 ) -> MemoryArrays:
     """The query-independent precomputation over the memory (cheap, done once per ``tell``):
     ``newest`` rows form the newest generation (None: all), ``log_dets`` also computes log det
     Sigma_i of the stored covariances the entropy reference reads: "all" rows, or only the
     "newest" generation (NaN elsewhere, rows the reference never reads); ``return_transform`` is
     applied to the returns before they are standardised
-    (``npss.preprocessing.transform_returns``)."""
+    (``npss.preprocessing.transform_returns``); ``local_features`` selects the regression inputs
+    (``LocalFitConfig.local_features``)."""
     n = len(samples)
     newest = n if newest is None else int(min(max(newest, 1), n))
     dets = None
@@ -246,7 +264,8 @@ def prepare_memory(
     contexts = box_normalise(samples.contexts, low, high)
     features = linear_features(contexts)
     returns, degenerate = standardise_returns(samples.returns, return_transform)
-    inputs = np.concatenate([np.ones((len(samples), 1)), features], axis=1)
+    inputs = np.concatenate([np.ones((len(samples), 1)), regression_features(
+        features, local_features)], axis=1)
     return MemoryArrays(
         contexts=contexts,
         centre=contexts.mean(axis=0),
@@ -257,7 +276,15 @@ def prepare_memory(
         packed_covariances=pack(samples.covariances),
         newest=newest,
         log_dets=dets,
+        local_features=local_features,
     )
+
+
+def regression_features(offsets: Array, local_features: str) -> Array:
+    """The non-constant regression inputs (m, k') from offsets c^ - c-bar (m, d_c): the offsets
+    ("linear") or the offsets and their squares ("squares")."""
+    return np.concatenate([offsets, offsets**2], axis=1) if local_features == "squares" \
+        else offsets
 
 
 class GenerationTracker:
@@ -315,8 +342,8 @@ def old_cholesky(cov: Array, jitter_scale: float, tries: int = 8) -> tuple[Array
 
 
 def slope_ridge(gram: Array, offsets: Array, ridge_scale: float) -> Array:
-    """rho (m,) = ridge_scale tr(E_p[(c^ - c^*)(c^ - c^*)^T]) / d_c from G = E_p[x x^T] (m, k, k)
-    on x = [1, c^ - c-bar] and the query offsets c^* - c-bar (m, d_c)."""
+    """rho (m,) = ridge_scale tr(E_p[(x - x*)(x - x*)^T]) / k' from G = E_p[x x^T] (m, k, k) on
+    x = [1, features] and the queries' features x* (m, k' = k - 1), e.g. c^* - c-bar."""
     second = np.trace(gram[:, 1:, 1:], axis1=1, axis2=2)
     first = np.einsum("mk,mk->m", gram[:, 0, 1:], offsets)
     spread = second - 2.0 * first + np.einsum("mk,mk->m", offsets, offsets)
@@ -370,19 +397,22 @@ def fit_local_means(
 ) -> Array:
     """Step 3 of docs/algorithms.md#sec-6.3 alone, the local means mu(c*) (m, D) for fit weights
     (m, n) and box-normalised queries (m, d_c): the held-out evaluation of the policy mean needs
-    no covariance. The same arithmetic as the mean of ``fit_local``, so the same numbers."""
+    no covariance (Sigma_old, CECER). The moments come from the same GEMM as in ``fit_local``
+    (with the second moments, which are not used): a product over fewer columns may round
+    differently (2e-14 with ``local_features`` = "squares"), and this way the means are those of
+    ``fit_local`` bit for bit."""
     with blas_threads(config.fit_threads):
         design = memory.design
-        offsets = queries - memory.centre
-        moments = weighted_moments(design, weights, second=False,
-                                   column_floor=config.moment_weight_floor)
+        offsets = regression_features(queries - memory.centre, memory.local_features)
+        moments = weighted_moments(design, weights, column_floor=config.moment_weight_floor)
         ridge = slope_ridge(moments.gram, offsets, config.ridge_scale)
         beta = solve_mean(design, moments, ridge, np.arange(design.inputs.shape[1]) > 0)
         return _local_mean(offsets, beta)
 
 
 def _local_mean(offsets: Array, beta: Array) -> Array:
-    """mu(c*) = beta^T [1, c^* - c-bar] (m, D) from the query offsets (m, d_c), beta (m, k, D)."""
+    """mu(c*) = beta^T [1, x*] (m, D) from the queries' regression features x* (m, k - 1), beta
+    (m, k, D)."""
     x_star = np.concatenate([np.ones((offsets.shape[0], 1)), offsets], axis=1)
     return np.einsum("mk,mkd->md", x_star, beta)
 
@@ -391,7 +421,7 @@ def _fit_local(
     memory: MemoryArrays, weights: Array, q: Array, queries: Array, config: LocalFitConfig
 ) -> LocalPolicies:
     design = memory.design
-    offsets = queries - memory.centre
+    offsets = regression_features(queries - memory.centre, memory.local_features)
     moments = weighted_moments(design, weights, column_floor=config.moment_weight_floor)
     ridge = slope_ridge(moments.gram, offsets, config.ridge_scale)
     penalise = np.arange(design.inputs.shape[1]) > 0
@@ -539,5 +569,6 @@ def prepare_for_fit(
     reference_rows = "newest" if config.entropy_reference == "previous" else "all"
     memory = prepare_memory(samples, low, high, newest,
                             log_dets=reference_rows if config.entropy_target == "entropy" else None,
-                            return_transform=getattr(config, "return_transform", "none"))
+                            return_transform=getattr(config, "return_transform", "none"),
+                            local_features=config.local_features)
     return memory, {"generation_size": float(memory.newest)}

@@ -107,7 +107,8 @@ def weighted_moments(
     """Moments of the design under each row of weights (Q, n) (non-negative, any positive sum);
     with ``second=False`` only G and B, the moments the mean needs (``Moments.second`` is then
     None), from the leading columns of ``design.features``: the same GEMM columns as with
-    ``second=True``, so the mean is the same (``tests/test_memory.py`` checks it bit for bit).
+    ``second=True``, but the BLAS may round the narrower product differently (~1e-14 at some
+    widths), so a caller that needs the means of ``second=True`` bit for bit asks for them.
 
     ``column_floor`` > 0 leaves the samples out of the GEMM whose weight is at most
     ``column_floor`` times the smallest row sum in every row (``npss.numerics.

@@ -70,6 +70,20 @@ class MemoryConfig(LocalityConfig, LocalDualConfig, LocalFitConfig):
     iterations) the final exploratory return was 477.4 / 488.7 at 0.02 and 489.3 / 499.8 at 0.04;
     on the hole task (2 seeds x 500 iterations) the held-out distance was 0.036 / 0.042 m at 0.02
     and 0.048 / 0.052 m at 0.04, against 0.088 / 0.134 m with the previous-policy rule at 0.02."""
+    epsilon: float = 0.5
+    """As ``LocalDualConfig.epsilon`` (1.0), the KL bound of each local dual, halved together with
+    ``local_features`` = "squares". Measured (docs/ablations.md#sec-12, 2 trials x 500
+    iterations): on hole reaching the pair gave a held-out distance of 0.031 / 0.038 m against
+    0.059 / 0.047 m for epsilon 1.0 with linear features, held-out collisions 0.03 / 0.01
+    against 0.05 / 0.04, held-out return -3.0 / -1.0 against -5.0 / -4.0 and exploratory
+    collisions 0.21 / 0.23 against 0.23 / 0.24; on ``hole_toolbox`` exploratory collisions 0.23 /
+    0.22 against 0.38 / 0.33 at the same held-out distance; on cart-pole (5 trials) a final
+    exploratory return of 490.4 against 493.4. Either change alone was worse: epsilon 0.5 with
+    linear features slowed the mean (0.113 / 0.148 m), squares at epsilon 1.0 made the held-out
+    collisions swing between 5 % and 54 % late in the run."""
+    local_features: str = "squares"
+    """As ``LocalFitConfig.local_features`` ("linear"); "squares" for the memory-based learner,
+    with ``epsilon`` 0.5 (the measured pair, see ``epsilon``)."""
 
 
 def local_weights(

@@ -28,8 +28,10 @@ task_options:
   - 1.0
 learner_options:
   gamma_per_dim: 0.04
+  local_features: squares
   ridge_scale: 0.0001
-  query_chunk: 600
+  query_chunk: 300
+  query_threads: 1
   jitter_scale: 1.0e-10
   psd_tolerance: 1.0e-10
   cecer_bisection_steps: 50
@@ -40,7 +42,7 @@ learner_options:
   cecer_max_expansion: 0.0
   moment_weight_floor: 1.0e-30
   fit_threads: 1
-  epsilon: 1.0
+  epsilon: 0.5
   eta0: 1.0
   dual_seed_stride: 8
   eta_min: 1.0e-06
