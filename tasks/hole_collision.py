@@ -153,10 +153,10 @@ def wall_collisions(
     # The end points are grid points: most links are decided by them alone.
     hit = np.zeros(ax.shape, dtype=bool)
     inside = np.ones(ax.shape, dtype=bool)
+    margin = STRIP_MARGIN
     for k in (0, points_per_link - 1):
         x, y = ax + s[k] * vx, ay + s[k] * vy
         hit |= ((x < left) | (x > right)) & (y < 0) | (x > left) & (x < right) & (y < floor)
-        margin = STRIP_MARGIN
         inside &= (x > left + margin) & (x < right - margin) & (y > floor + margin)
     # Both end points inside the strip L < x < R, y > -d (convex, free of collisions) by a margin
     # far above rounding: so is every sampled point of the link, and it needs no range test.

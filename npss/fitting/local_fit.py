@@ -9,10 +9,10 @@ hybrid) and the locality q (Q, n)::
 
     x_i = [1, c^_i - c-bar],  beta = (X^T P X + rho J)^{-1} X^T P Theta,  mu(c*) = beta^T x*
     rho = ridge_scale tr(sum_i p_i (x_i - x*)(x_i - x*)^T) / k'     (k' non-constant features)
-
-(``local_features`` = "squares" appends the squares (c^_i - c-bar)^2 of each coordinate to x_i.)
     S = sum_i p_i r_i r_i^T around the new fit,  Sigma_old(c*) = sum_{i in G} q_i Sigma_i / q(G)
     Sigma* = CECER(S, Sigma_old(c*), gamma)
+
+``local_features`` = "squares" appends the squares (c^_i - c-bar)^2 of each coordinate to x_i.
 
 G, the reference set of the entropy bound (``entropy_reference``), is every stored sample
 ("memory", the reconstruction of the local CECER papers, the default) or the newest generation of
@@ -73,16 +73,16 @@ class LocalFitConfig:
     """Inputs x of the local regression of theta on the context: "linear", [1, c^ - c-bar] (the
     locally weighted linear Gaussian of the papers), or "squares", [1, c^ - c-bar, (c^ -
     c-bar)^2] with the square of each coordinate (no products), a local model whose mean can
-    bend within the kernel window. Default (not from the paper): linear. Measured
-    (docs/ablations.md#sec-12, 2 trials x 500 iterations of hole reaching): squares brought the
-    hybrid's held-out distance to 0.014 / 0.013 m against 0.046 / 0.063 m at the same held-out
-    return, with slightly more exploratory collisions (0.18 / 0.19 against 0.15 / 0.16); the
-    memory learner's to 0.011-0.16 m with up to 49 % held-out successes but more collisions;
-    on cart-pole the hybrid ended at 479.7 / 483.4 against 480.5 / 493.0."""
+    bend within the kernel window. Default (not from the paper): linear, as published; the
+    memory learner overrides it (squares with epsilon 0.5, ``MemoryConfig``). Measured
+    (docs/ablations.md#sec-12, 5 trials x 500 iterations of hole reaching): squares brought the
+    hybrid's held-out distance to 0.0128 m against 0.0588 m at the same held-out return, with
+    more exploratory collisions (0.188 against 0.157); on cart-pole its final exploratory return
+    fell to 485.6 against 491.0, below the 490 it must reach."""
     ridge_scale: float = 1e-4
-    """Slope ridge rho = ridge_scale * tr(G_slope) / d_c. Default (not from the paper): scale-aware,
-    keeps the 1 + d_c normal equations regular for collinear neighbourhoods
-    (docs/algorithms.md#sec-9 item 6)."""
+    """Ridge rho = ridge_scale * tr(E_p[(x - x*)(x - x*)^T]) / k' on the k' non-constant inputs
+    (the slope for linear features). Default (not from the paper): scale-aware, keeps the normal
+    equations regular for collinear neighbourhoods (docs/algorithms.md#sec-9 item 6)."""
     query_chunk: int = 300
     """Queries processed together; bounds memory at ~5 (query_chunk x n) float64 arrays. Default
     (not from the paper): the 600 hole-reaching queries in two chunks (7 MB per array at n =

@@ -77,10 +77,13 @@ class MemoryConfig(LocalityConfig, LocalDualConfig, LocalFitConfig):
     0.059 / 0.047 m for epsilon 1.0 with linear features, held-out collisions 0.03 / 0.01
     against 0.05 / 0.04, held-out return -3.0 / -1.0 against -5.0 / -4.0 and exploratory
     collisions 0.21 / 0.23 against 0.23 / 0.24; on ``hole_toolbox`` exploratory collisions 0.23 /
-    0.22 against 0.38 / 0.33 at the same held-out distance; on cart-pole (5 trials) a final
+    0.22 against 0.38 / 0.33 at about the same held-out distance; on cart-pole (5 trials) a final
     exploratory return of 490.4 against 493.4. Either change alone was worse: epsilon 0.5 with
     linear features slowed the mean (0.113 / 0.148 m), squares at epsilon 1.0 made the held-out
-    collisions swing between 5 % and 54 % late in the run."""
+    collisions swing between 5 % and 54 % late in the run. The 5-trial studies (results/): hole
+    held-out distance 0.043 m against 0.050 m, held-out collisions 3 % against 4.8 %, held-out
+    return -3.0 against -4.8; hole_toolbox exploratory collisions 20 % against 35 %, held-out
+    collisions 3.4 % against 12.4 %, but held-out distance 0.079 m against 0.067 m."""
     local_features: str = "squares"
     """As ``LocalFitConfig.local_features`` ("linear"); "squares" for the memory-based learner,
     with ``epsilon`` 0.5 (the measured pair, see ``epsilon``)."""
