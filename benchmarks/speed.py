@@ -264,17 +264,16 @@ def main() -> None:
         if "memory" in names else None
     rows = []
     for name in names:
+        config = make(name, task).config
         result = time_learner(name, task, memory, repeats)
         selection = per_iteration = 0.0
         if name == "hybrid" or name.startswith("eager"):
-            learner = make(name, task)
             selection = time_selection(name, task, memory, max(1, repeats // 2))
-            per_iteration = selection / max(learner.config.cv_every, 1)
+            per_iteration = selection / max(config.cv_every, 1)
         total = result["total"] + per_iteration
-        context_dim = memory.contexts.shape[1]
-        squares = getattr(make(name, task).config, "local_features", "linear") == "squares"
+        squares = getattr(config, "local_features", "linear") == "squares"
         seconds, counts = floor(name, len(memory), task.param_dim, result, flops, exps,
-                                1 + context_dim * (2 if squares else 1))
+                                1 + memory.contexts.shape[1] * (2 if squares else 1))
         rows.append({"learner": name, "n": len(memory), "queries": Q, "tell_s": result["tell"],
                      "ask_s": result["ask"], "selection_s": selection,
                      "selection_per_iteration_s": per_iteration, "iteration_s": total,
