@@ -22,8 +22,6 @@ from npss.samples import Array
 UNDERFLOW = -69.0
 
 
-
-
 def _scale(lengthscales: float | Array, d: int) -> Array:
     ell = np.broadcast_to(np.asarray(lengthscales, dtype=np.float64), (d,))
     if not np.all(ell > 0):
@@ -64,8 +62,6 @@ def strided_landmarks(n: int, m: int) -> Array:
     if m >= n:
         return np.arange(n)
     return np.unique(np.round(np.linspace(0, n - 1, m)).astype(np.int64))
-
-
 
 
 @dataclass(frozen=True)

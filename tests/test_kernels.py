@@ -66,8 +66,6 @@ def test_nystrom_drops_duplicated_landmark_directions():
     assert nystrom(x, 1.0, jitter=0.0).rank == 2  # without jitter the eigenvalue cut drops them
 
 
-
-
 def test_strided_landmarks():
     idx = strided_landmarks(1000, 7)
     assert len(idx) == 7 and idx[0] == 0 and idx[-1] == 999 and np.all(np.diff(idx) > 0)

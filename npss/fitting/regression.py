@@ -68,12 +68,6 @@ class LinearGaussianFit:
     recomputed: np.ndarray
 
 
-
-
-
-
-
-
 def prepare_design(inputs: Array, targets: Array) -> Design:
     """The query-independent part of the fit: inputs (n, k), targets (n, D) -> Design."""
     inputs = np.asarray(inputs, dtype=np.float64)
