@@ -87,12 +87,14 @@ def test_rerunning_a_sweep_with_resume_auto_skips_finished_jobs(tmp_path: Path) 
 
 
 def test_a_failing_job_is_reported_with_its_overrides(tmp_path: Path) -> None:
+    """Job 0 fails (its returns overflow to inf and the run stops); the sweep goes on with job 1
+    and exits non-zero with one line per failure and no traceback."""
     results = tmp_path / "results"
-    blocker = results / "sweeps" / "blocked"
-    (blocker / "0_quadratic_memory").mkdir(parents=True)
-    (blocker / "0_quadratic_memory" / "iterations.csv").write_text("a run was here\n")
-    done = npss_run("-m", f"hydra.sweep.dir={blocker}", "learner=memory,creps",
-                    "task=quadratic", "schedule=smoke", "trials=1", results=results)
+    sweep = results / "sweeps" / "failing"
+    done = npss_run("-m", f"hydra.sweep.dir={sweep}", "task.noise_std=1e308,0",
+                    "learner=creps", "task=quadratic", "schedule=smoke", "trials=1",
+                    results=results)
     assert done.returncode != 0
-    assert "learner=memory" in done.stderr
-    assert (blocker / "1_quadratic_creps" / "iterations.csv").exists()  # the sweep went on
+    assert "npss-run: error in job [task.noise_std=1e+308" in done.stderr
+    assert "Traceback" not in done.stderr
+    assert (sweep / "1_quadratic_creps" / "iterations.csv").exists()  # the sweep went on

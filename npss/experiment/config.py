@@ -218,6 +218,12 @@ def from_hydra(cfg: Any) -> RunConfig:
     data.pop("objective", None)
     task = dict(data.pop("task"))
     learner = dict(data.pop("learner"))
+    allowed = {f.name for f in dataclasses.fields(RunConfig)} - {"task_options",
+                                                                "learner_options"}
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        keys = ", ".join(sorted(allowed | {"resume", "objective"}))
+        raise ValueError(f"unknown key {', '.join(unknown)}; allowed top-level keys: {keys}")
     return RunConfig(
         task=task.pop("name"),
         learner=learner.pop("name"),

@@ -1,0 +1,96 @@
+"""Checks of ``npss-run``'s output folders before Hydra starts.
+
+Hydra writes ``.hydra/`` (and a sweep's ``multirun.yaml``) into a job's folder before the job
+runs, so a command that npss would refuse must be refused before Hydra touches anything: a
+folder that is a file or cannot be written, a run folder that already holds a run (without
+``resume``), and a job of ``resume=auto`` whose stored run has a different configuration. The
+folders are Hydra's own (``hydra.run.dir``, or ``hydra.sweep.dir`` / ``hydra.sweep.subdir`` per
+job), resolved from the composed config of each job; a folder that depends on Hydra's runtime
+(the time stamp of the default folders) names a new folder, and only its writability is checked.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+
+class FolderError(ValueError):
+    """An output folder that npss-run cannot use, reported as one line."""
+
+
+def job_folder(cfg: Any, num: int, multirun: bool) -> Path | None:
+    """The folder Hydra will give job ``num`` of a composed config (with ``hydra``), or None if
+    it cannot be resolved before Hydra runs."""
+    from omegaconf import OmegaConf, open_dict
+
+    if multirun:
+        with open_dict(cfg):
+            cfg.hydra.job.num = num
+        base = OmegaConf.select(cfg, "hydra.sweep.dir", throw_on_resolution_failure=False)
+        sub = OmegaConf.select(cfg, "hydra.sweep.subdir", throw_on_resolution_failure=False)
+        return Path(str(base)) / str(sub) if base and sub is not None else None
+    folder = OmegaConf.select(cfg, "hydra.run.dir", throw_on_resolution_failure=False)
+    return Path(str(folder)) if folder else None
+
+
+def check_writable(folder: Path, key: str) -> None:
+    """FolderError unless ``folder`` exists as a folder or can be created (probed with a
+    temporary folder in its nearest existing parent, removed again)."""
+    existing = folder
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise FolderError(f"{key}={folder}: {existing} is a file, not a folder")
+    if existing == folder and not os.access(folder, os.W_OK | os.X_OK):
+        raise FolderError(f"{key}={folder}: the folder is not writable")
+    try:
+        tempfile.TemporaryDirectory(dir=existing, prefix=".npss-probe-").cleanup()
+    except OSError as error:
+        raise FolderError(f"{key}={folder}: cannot create folders in {existing} "
+                          f"({error.strerror or type(error).__name__})") from None
+
+
+def check_job_folder(folder: Path, config: Any, resume: str | None, multirun: bool) -> None:
+    """FolderError if the job's run ``config`` cannot run in ``folder``: it holds a run and
+    ``resume`` is not "auto", or it holds a run whose stored config differs (``resume=auto``)."""
+    from npss.experiment.runlog import CSV_NAME, MCAP_NAME
+    from npss.experiment.runner import RunError, config_differences, load_config
+
+    key = "hydra.sweep.dir" if multirun else "hydra.run.dir"
+    check_writable(folder, key)
+    if resume == "auto":
+        if not (folder / "config.yaml").exists():
+            return
+        try:
+            stored = load_config(folder)
+        except RunError as error:
+            raise FolderError(str(error)) from None
+        differences = config_differences(stored, config)
+        if differences:
+            raise FolderError(f"resume=auto: {folder} holds a run with another config "
+                              f"({differences}); use a new {key}")
+        return
+    if (folder / CSV_NAME).exists() or (folder / MCAP_NAME).exists():
+        hint = ("re-run the sweep with resume=auto to continue its jobs" if multirun else
+                f"continue it with npss-run resume={folder}")
+        raise FolderError(f"{folder} already holds a run; {hint}")
+
+
+def check_sweeper_params(cfg: Any) -> None:
+    """ValueError for a sweeper parameter (``hydra.sweeper.params``, e.g. of the
+    tpe presets) that is not a key of the composed job config."""
+    from omegaconf import OmegaConf
+
+    params = OmegaConf.select(cfg, "hydra.sweeper.params", throw_on_resolution_failure=False)
+    if not params:
+        return
+    for key in params:
+        if str(key).startswith("hydra"):
+            continue
+        if OmegaConf.select(cfg, str(key), default="<missing>") == "<missing>":
+            raise ValueError(f"hydra.sweeper.params: {key} is not a key of learner="
+                             f"{cfg.learner.name} task={cfg.task.name}; the sweeper would fail "
+                             "in its first job")
