@@ -21,10 +21,12 @@ def _parser() -> argparse.ArgumentParser:
         prog="npss-report",
         description="Figures (learning curves, phase times) and a summary table from npss run "
                     "logs (config.yaml, iterations.csv, or log.mcap where the CSV is missing).",
-        epilog="Writes returns, selection_time and total_time (.png and .pdf), summary.csv, "
-               "summary.md and index.html. With several tasks, each figure name gets the task "
-               "as a suffix (returns_hole.png). Runs of the same task x learner are pooled as "
-               "trials; definitions: python -c 'import npss.report; help(npss.report)'.")
+        epilog="Writes returns, selection_time, query_time and total_time (and details for "
+               "hole reaching) as .png and .pdf, curves.csv (one row per learner x trial x "
+               "iteration), summary.csv, summary.md and index.html. With several tasks, each "
+               "figure name gets the task as a suffix (returns_hole.png). Runs of the same "
+               "task x learner are pooled as trials; definitions: "
+               "python -c 'import npss.report; help(npss.report)'.")
     parser.add_argument("paths", nargs="+", type=Path, metavar="PATH",
                         help="run folders or folders below which run folders lie")
     parser.add_argument("--out", type=Path, metavar="DIR",

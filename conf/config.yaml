@@ -45,8 +45,9 @@ hydra:
       Config groups (choose one option each; choosing a task selects schedule=paper_<task>):
       $APP_CONFIG_GROUPS
       (schema/learner and schema/task are the validation schemas behind the groups, not choices.)
-      Top-level keys: trials (5), seed (0), jobs (1), resume (null | <folder> | auto),
-      log_episodes (true), checkpoint_every (10), on_bad_return (stop | drop), progress (true).
+      Top-level keys: trials (5), trial_ids (null | [t, ...]), seed (0), jobs (1),
+      resume (null | <folder> | auto), log_episodes (true), checkpoint_every (10),
+      on_bad_return (stop | drop), progress (true), objective (final_eval_return | ...).
       Set any learner or task option with its group prefix, e.g. learner.epsilon=1.0.
 
       Examples:

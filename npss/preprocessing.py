@@ -36,6 +36,11 @@ def transform_returns(returns: Array, transform: str = "none") -> Array:
     raise ValueError(f"return transform must be one of {RETURN_TRANSFORMS}, got {transform!r}")
 
 
+#: Returns above this in magnitude are divided by the largest one before they are standardised
+#: (the same standardised values up to rounding; below it nothing changes, bit for bit).
+HUGE_RETURN = 1e150
+
+
 def standardise_returns(returns: Array, transform: str = "none") -> tuple[Array, bool]:
     """(T(R) - mean T(R)) / std T(R) over the memory for the return transform T
     (``transform_returns``), and whether the returns were degenerate.
@@ -44,6 +49,9 @@ def standardise_returns(returns: Array, transform: str = "none") -> tuple[Array,
     and the flag is True, so that callers skip the dual and use the reference weights.
     """
     returns = transform_returns(returns, transform)
+    peak = float(np.max(np.abs(returns), initial=0.0))
+    if peak > HUGE_RETURN:  # their squares (and sums) would overflow: standardise R / peak
+        returns = returns / peak
     centred = returns - returns.mean()
     scale = np.sqrt(np.mean(centred**2))
     if not scale > 1e-12 * max(1.0, float(np.max(np.abs(returns)))):

@@ -5,8 +5,9 @@ class is needed, so ``import npss`` stays cheap. Other packages add tasks and le
 editing npss through the entry-point groups ``npss.tasks`` and ``npss.learners``
 (``name = "package.module:Class"``, see the README). Every task and learner is configured by a
 frozen dataclass ``Config``; :func:`make_config` builds one from user options and names unknown
-keys with the prefix the user typed (``task.`` or ``learner.``) and refuses non-finite numbers
-(:func:`npss.validation.check_finite`) before the dataclass checks its ranges.
+keys with the prefix the user typed (``task.`` or ``learner.``) and refuses values of the wrong
+type and non-finite numbers (:func:`npss.validation.check_types`,
+:func:`npss.validation.check_finite`) before the dataclass checks its ranges.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from importlib import import_module
 from importlib.metadata import entry_points
 from typing import TYPE_CHECKING, Any
 
-from npss.validation import check_finite
+from npss.validation import check_finite, check_types
 
 if TYPE_CHECKING:
     from npss.learners.base import Learner
@@ -75,6 +76,7 @@ def make_config(cls: type, overrides: dict[str, Any], what: str) -> Any:
     if unknown:
         names = ", ".join(f"{what}.{key}" for key in unknown)
         raise ValueError(f"unknown option {names}; allowed: {', '.join(sorted(fields))}")
+    check_types(cls, overrides, what)
     check_finite(overrides, what)
     return cls(**overrides)
 
@@ -88,6 +90,9 @@ def make_task(name: str, **overrides: Any) -> Task:
 def make_learner(name: str, task: Task, **overrides: Any) -> Learner:
     """Build learner ``name`` ("eager", "memory", "hybrid", "creps") for ``task``."""
     cls = learner_class(name)
+    if not hasattr(task, "param_dim") or not hasattr(task, "context_dim"):
+        raise TypeError(f"make_learner needs a task object, e.g. npss.make_task({task!r}), "
+                        f"got {task!r}")
     return cls(task, make_config(cls.Config, overrides, "learner"))
 
 

@@ -93,6 +93,9 @@ class Task(ABC):
         """n i.i.d. contexts, uniform in the box: (n, context_dim)."""
         if not isinstance(n, int | np.integer) or n < 0:
             raise ValueError(f"sample_contexts needs a count n >= 0, got {n!r}")
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"sample_contexts needs a numpy.random.Generator (e.g. "
+                            f"numpy.random.default_rng(0)), got {rng!r}")
         return rng.uniform(self.context_low, self.context_high, size=(int(n), self.context_dim))
 
     def evaluate(

@@ -92,6 +92,8 @@ def write_report(
 ) -> Report:
     """Read the logs below ``paths`` and write figures, summary and page to ``out_dir``
     (default ``<paths[0]>/report``)."""
+    if isinstance(paths, str | Path):  # one folder, not a sequence of one-letter paths
+        paths = [paths]
     if not paths:
         raise ReportError("no PATH given")
     if band is not None and not (math.isfinite(band) and band > 0):
