@@ -1,4 +1,4 @@
-"""Checks of ``npss-run``'s output folders before Hydra starts.
+"""Checks of ``npss-run``'s output folders (and sweeper parameters) before Hydra starts.
 
 Hydra writes ``.hydra/`` (and a sweep's ``multirun.yaml``) into a job's folder before the job
 runs, so a command that npss would refuse must be refused before Hydra touches anything: a
@@ -17,8 +17,9 @@ from pathlib import Path
 from typing import Any
 
 
-class FolderError(ValueError):
-    """An output folder that npss-run cannot use, reported as one line."""
+class PreflightError(ValueError):
+    """An output folder (or a sweeper parameter) that npss-run cannot use, reported as one
+    line."""
 
 
 def job_folder(cfg: Any, num: int, multirun: bool) -> Path | None:
@@ -37,24 +38,24 @@ def job_folder(cfg: Any, num: int, multirun: bool) -> Path | None:
 
 
 def check_writable(folder: Path, key: str) -> None:
-    """FolderError unless ``folder`` exists as a folder or can be created (probed with a
+    """PreflightError unless ``folder`` exists as a folder or can be created (probed with a
     temporary folder in its nearest existing parent, removed again)."""
     existing = folder
     while not existing.exists() and existing != existing.parent:
         existing = existing.parent
     if not existing.is_dir():
-        raise FolderError(f"{key}={folder}: {existing} is a file, not a folder")
+        raise PreflightError(f"{key}={folder}: {existing} is a file, not a folder")
     if existing == folder and not os.access(folder, os.W_OK | os.X_OK):
-        raise FolderError(f"{key}={folder}: the folder is not writable")
+        raise PreflightError(f"{key}={folder}: the folder is not writable")
     try:
         tempfile.TemporaryDirectory(dir=existing, prefix=".npss-probe-").cleanup()
     except OSError as error:
-        raise FolderError(f"{key}={folder}: cannot create folders in {existing} "
+        raise PreflightError(f"{key}={folder}: cannot create folders in {existing} "
                           f"({error.strerror or type(error).__name__})") from None
 
 
 def check_job_folder(folder: Path, config: Any, resume: str | None, multirun: bool) -> None:
-    """FolderError if the job's run ``config`` cannot run in ``folder``: it holds a run and
+    """PreflightError if the job's run ``config`` cannot run in ``folder``: it holds a run and
     ``resume`` is not "auto", or it holds a run whose stored config differs (``resume=auto``)."""
     from npss.experiment.runlog import CSV_NAME, MCAP_NAME
     from npss.experiment.runner import RunError, config_differences, load_config
@@ -67,20 +68,20 @@ def check_job_folder(folder: Path, config: Any, resume: str | None, multirun: bo
         try:
             stored = load_config(folder)
         except RunError as error:
-            raise FolderError(str(error)) from None
+            raise PreflightError(str(error)) from None
         differences = config_differences(stored, config)
         if differences:
-            raise FolderError(f"resume=auto: {folder} holds a run with another config "
+            raise PreflightError(f"resume=auto: {folder} holds a run with another config "
                               f"({differences}); use a new {key}")
         return
     if (folder / CSV_NAME).exists() or (folder / MCAP_NAME).exists():
         hint = ("re-run the sweep with resume=auto to continue its jobs" if multirun else
                 f"continue it with npss-run resume={folder}")
-        raise FolderError(f"{folder} already holds a run; {hint}")
+        raise PreflightError(f"{folder} already holds a run; {hint}")
 
 
 def check_sweeper_params(cfg: Any) -> None:
-    """ValueError for a sweeper parameter (``hydra.sweeper.params``, e.g. of the
+    """PreflightError for a sweeper parameter (``hydra.sweeper.params``, e.g. of the
     tpe presets) that is not a key of the composed job config."""
     from omegaconf import OmegaConf
 
@@ -91,6 +92,6 @@ def check_sweeper_params(cfg: Any) -> None:
         if str(key).startswith("hydra"):
             continue
         if OmegaConf.select(cfg, str(key), default="<missing>") == "<missing>":
-            raise ValueError(f"hydra.sweeper.params: {key} is not a key of learner="
+            raise PreflightError(f"hydra.sweeper.params: {key} is not a key of learner="
                              f"{cfg.learner.name} task={cfg.task.name}; the sweeper would fail "
                              "in its first job")

@@ -18,7 +18,7 @@ from typing import Any
 
 from hydra.errors import CompactHydraException
 
-from npss.cli.preflight import FolderError, check_job_folder, check_sweeper_params, job_folder
+from npss.cli.preflight import PreflightError, check_job_folder, check_sweeper_params, job_folder
 
 EXIT_BAD_CONFIG = 2
 EXIT_INTERRUPTED = 130
@@ -66,9 +66,7 @@ def main() -> None:
             folder = job_folder(cfg, num, multirun)
             if folder is not None:
                 check_job_folder(folder, config, resume_value, multirun)
-    except (ConfigError, FolderError) as error:
-        _fail(str(error), EXIT_BAD_CONFIG)
-    except ValueError as error:  # a sweeper parameter
+    except (ConfigError, PreflightError) as error:
         _fail(str(error), EXIT_BAD_CONFIG)
     _hydra_main()
 
