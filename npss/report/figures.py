@@ -9,6 +9,7 @@ smallest positive mean of the panel.
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,8 @@ RETURN_LABELS = {
 }
 DPI = 120
 BAND_ALPHA = 0.25
+#: Characters per line of the band caption of a one-panel figure (7 inches wide).
+CAPTION_WIDTH = 80
 
 
 def _pyplot() -> Any:
@@ -110,8 +113,10 @@ def time_figure(
     rows = df[df.iteration >= 1]
     rows = rows.assign(seconds=rows[list(columns)].sum(axis=1, min_count=len(columns)))
     plot_curves(ax, log_curve(rows, "seconds"), "iteration", band_k, styles, trials, log_y=True)
-    ax.set(title=f"{task}: {title}\n{_band_text(band_k, ddof, log_y=True)}", xlabel="iteration",
-           ylabel="time per iteration [s] (log scale, geometric mean)")
+    caption = "\n".join(textwrap.wrap(_band_text(band_k, ddof, log_y=True), CAPTION_WIDTH))
+    fig.suptitle(f"{task}: {title}")
+    ax.set_title(caption, fontsize="small")
+    ax.set(xlabel="iteration", ylabel="seconds per iteration (log scale)")
     return fig
 
 
@@ -153,13 +158,14 @@ def details_figure(
 
 
 def save_figure(fig: Any, stem: Path) -> list[Path]:
-    """Write ``stem``.png (DPI) and ``stem``.pdf, close the figure; returns both paths."""
+    """Write ``stem``.png (DPI) and ``stem``.pdf (without a creation date, so that the same logs
+    give the same files), close the figure; returns both paths."""
     plt = _pyplot()
     paths = [stem.with_name(stem.name + ".png"), stem.with_name(stem.name + ".pdf")]
     try:
         fig.tight_layout()  # once, not on every savefig as constrained layout would
         fig.savefig(paths[0], dpi=DPI)
-        fig.savefig(paths[1])
+        fig.savefig(paths[1], metadata={"CreationDate": None})  # the same bytes on a rerun
     finally:
         plt.close(fig)
     return paths
