@@ -100,6 +100,20 @@ def test_constant_feature_is_a_flat_direction(rng):
         reps_dual(x, returns, features, 0.5)[0], rel=1e-12)
 
 
+@pytest.mark.parametrize("local", [False, True])
+@pytest.mark.parametrize("epsilon", [1e300, 1e6])
+def test_a_bound_no_p_can_reach_is_the_greedy_limit(rng, local, epsilon):
+    """KL(p || q) <= -log q_min: a larger bound cannot bind; the dual then takes the greedy
+    limit (the weights concentrate on the best return) instead of overflowing."""
+    returns, features, log_q = problem(rng, local=local)
+    sol = solve_dual(returns, features[:, :0], epsilon, log_base_weights=log_q)
+    assert np.all(np.isfinite(sol.weights)) and np.isfinite(sol.value)
+    assert sol.weights.max() > 0.99 and np.argmax(sol.weights) == np.argmax(returns)
+    q = np.full(returns.size, 1 / returns.size) if log_q is None else np.exp(
+        log_q - logsumexp(log_q))
+    assert sol.kl <= -np.log(q.min()) + 1e-9
+
+
 def test_kl_and_ess_against_scipy(rng):
     p, q = rng.dirichlet(np.ones(30)), rng.dirichlet(np.ones(30))
     p[3] = 0.0

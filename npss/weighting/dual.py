@@ -210,6 +210,10 @@ def solve_dual(
     penalty = _penalty(penalty, k)
     log_q = _log_q(log_base_weights, n)
     phi_hat = np.exp(log_q) @ features
+    # No p can be further from q than a point mass on its least likely sample, KL = -log q_min:
+    # a larger bound cannot bind, and taken as it is (e.g. 1e300) it overflows the dual.
+    largest = float(np.max(-log_q[np.isfinite(log_q)]))
+    epsilon = min(float(epsilon), largest) if largest > 0 else float(epsilon)
     # The solver works on y = [log eta, v] (docs/algorithms.md#sec-3.8): the same minimum, but when
     # the KL
     # bound cannot bind (e.g. most returns tied at the maximum, late in cart-pole) eta runs to
