@@ -122,8 +122,7 @@ extreme = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True, width=64))
 SMOKE = Schedule(initial=12, per_iteration=6, keep=12, iterations=1, eval_contexts=2)
 RUN_NUMBERS = itertools.count()
-LEARNER_KEYS = {"hybrid": float_fields(learner_class("hybrid").Config),
-                "creps": float_fields(learner_class("creps").Config)}
+LEARNER_KEYS = {name: float_fields(learner_class(name).Config) for name in LEARNERS}
 
 
 @settings(max_examples=40, deadline=None, derandomize=True,

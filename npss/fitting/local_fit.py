@@ -54,6 +54,11 @@ ENTROPY_RULES = ("bound", "schedule")
 LOCAL_FEATURES = ("linear", "squares")
 
 
+#: Upper bound of ``gamma_per_dim`` (nats per parameter and iteration): far above any useful
+#: value (0.005-0.1), and gamma = gamma_per_dim * D stays finite.
+MAX_GAMMA_PER_DIM = 1e6
+
+
 @dataclass(frozen=True)
 class LocalFitConfig:
     """Local linear-Gaussian fit and CECER (docs/algorithms.md#sec-6.3 steps 3-7 and
@@ -172,6 +177,9 @@ class LocalFitConfig:
                     "moment_weight_floor"):
             if not float(getattr(self, key)) >= 0:
                 raise ValueError(f"learner.{key} must be >= 0, got {getattr(self, key)}")
+        if not float(self.gamma_per_dim) <= MAX_GAMMA_PER_DIM:
+            raise ValueError(f"learner.gamma_per_dim must be <= {MAX_GAMMA_PER_DIM:g}, got "
+                             f"{self.gamma_per_dim}")
         for key in ("query_chunk", "query_threads", "cecer_bisection_steps"):
             if int(getattr(self, key)) < 1:
                 raise ValueError(f"learner.{key} must be >= 1, got {getattr(self, key)}")

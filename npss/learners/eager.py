@@ -55,7 +55,7 @@ from npss.fitting.gp import (
     subsample_indices,
     unpack,
 )
-from npss.fitting.local_fit import GenerationTracker
+from npss.fitting.local_fit import MAX_GAMMA_PER_DIM, GenerationTracker
 from npss.learners.base import Learner, Timer
 from npss.numerics import TINY_WEIGHT, blas_threads, jittered_cholesky, packed_products
 from npss.numerics import unpack as unpack_packed
@@ -245,6 +245,12 @@ class EagerConfig(GlobalWeightingConfig):
                     "gp_inducing_tolerance"):
             if not float(getattr(self, key)) >= 0:
                 raise ValueError(f"learner.{key} must be >= 0, got {getattr(self, key)!r}")
+        if not float(self.gp_min_weight) < 1:  # d = n p averages 1: some point stays
+            raise ValueError(f"learner.gp_min_weight must be < 1 (the weights d = n p average 1),"
+                             f" got {self.gp_min_weight!r}")
+        if not float(self.gamma_per_dim) <= MAX_GAMMA_PER_DIM:
+            raise ValueError(f"learner.gamma_per_dim must be <= {MAX_GAMMA_PER_DIM:g}, got "
+                             f"{self.gamma_per_dim}")
         if not float(self.shape_bandwidth) > 0:
             raise ValueError(f"learner.shape_bandwidth must be > 0, got {self.shape_bandwidth!r}")
 

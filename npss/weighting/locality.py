@@ -26,6 +26,10 @@ import numpy as np
 from npss.numerics import blas_threads, flush_tiny
 from npss.samples import Array
 
+#: Smallest locality bandwidth (box units): below it every neighbourhood is one sample, and
+#: the kernel's 1 / h^2 heads for overflow (1e-300 gave NaN weights).
+MIN_BANDWIDTH = 1e-6
+
 
 @dataclass(frozen=True)
 class LocalityConfig:
@@ -53,10 +57,12 @@ class LocalityConfig:
     enough neighbours for a D-dimensional covariance (docs/algorithms.md#sec-6.3)."""
 
     def __post_init__(self) -> None:
-        positive = ("bandwidth", "bandwidth_max", "min_ess_q_per_dim")
-        for key in positive:
-            if not float(getattr(self, key)) > 0:
-                raise ValueError(f"learner.{key} must be > 0, got {getattr(self, key)}")
+        for key in ("bandwidth", "bandwidth_max"):
+            if not float(getattr(self, key)) >= MIN_BANDWIDTH:
+                raise ValueError(f"learner.{key} must be >= {MIN_BANDWIDTH:g} (box units), got "
+                                 f"{getattr(self, key)}")
+        if not float(self.min_ess_q_per_dim) > 0:
+            raise ValueError(f"learner.min_ess_q_per_dim must be > 0, got {self.min_ess_q_per_dim}")
         if not self.bandwidth_growth > 1:
             raise ValueError(f"learner.bandwidth_growth must be > 1, got {self.bandwidth_growth}")
         if int(self.bandwidth_max_widenings) < 0:
