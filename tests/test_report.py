@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import io
+import re
 import shutil
 import subprocess
 import sys
@@ -230,10 +231,27 @@ def test_truncated_mcap_contributes_its_finished_iterations(sweep: Path, tmp_pat
     assert summary.trials[0] == full.trial[:n].nunique()
 
 
+def test_a_trial_reported_twice_counts_once(sweep: Path, tmp_path: Path) -> None:
+    """The same folder copied (or a killed run next to its rerun): its trials are the same
+    numbers, each kept once, where the most of its iterations were logged, with a warning."""
+    first, second = copy_run(sweep, tmp_path / "a"), copy_run(sweep, tmp_path / "b")
+    csv = first / "iterations.csv"
+    lines = csv.read_text().splitlines(keepends=True)
+    csv.write_text("".join(lines[:-1]))  # the first copy lacks the last row of its last trial
+    df, warnings = load_runs([first, second])
+    assert sum("left out" in w for w in warnings) == 2
+    summary = summarize(df)
+    assert summary.trials[0] == 2
+    owners = df.groupby("trial").run.unique()
+    assert [list(owners[t]) for t in (0, 1)] == [[str(first.resolve())], [str(second.resolve())]]
+
+
 def test_several_runs_of_one_learner_are_pooled_as_trials(sweep: Path, tmp_path: Path) -> None:
     first, second = copy_run(sweep, tmp_path / "a"), copy_run(sweep, tmp_path / "b")
+    config = second / "config.yaml"  # another seed: its trials are trials of their own
+    config.write_text(re.sub(r"(?m)^seed: 0$", "seed: 1", config.read_text()))
     df, warnings = load_runs([first, second])
-    assert any("repeat the same numbers" in w for w in warnings)
+    assert not any("left out" in w for w in warnings)
     summary = summarize(df)
     assert (summary.runs[0], summary.trials[0]) == (2, 4)
     np.testing.assert_allclose(summary.wall_time_s[0],
@@ -485,3 +503,19 @@ def test_rate_bands_stay_in_the_unit_interval_and_log_bands_stay_positive() -> N
     finally:
         plt.close(details)
         plt.close(timing)
+
+
+def test_the_legend_says_when_trials_end_early() -> None:
+    df = pd.DataFrame({"label": ["memory"] * 5 + ["creps"] * 2, "run": ["r"] * 7,
+                       "trial": [0, 0, 0, 1, 1, 0, 0], "iteration": [0, 1, 2, 0, 1, 0, 1]})
+    assert report_figures.trial_counts(df) == {"memory": "2 trials, 1 ending early",
+                                               "creps": "1 trial"}
+
+
+def test_one_trial_shows_no_spread(sweep: Path) -> None:
+    from npss.report.page import table_rows
+
+    df, _ = load_runs([next(p for p in sorted(sweep.iterdir()) if p.is_dir())])
+    one = summarize(df[df.trial == 0])
+    _, rows = table_rows(one)
+    assert "± – (1 trial)" in rows[0][3]

@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -148,6 +149,27 @@ def test_faulty_episodes_can_be_dropped_and_counted(tmp_path: Path) -> None:
     assert df.dropped_episodes.sum() > 0
     assert np.isfinite(df.mean_return).all()
     assert (df.rollouts.diff().dropna() <= config.schedule.per_iteration).all()
+
+
+def test_every_mcap_message_fits_its_channel_schema(tmp_path: Path) -> None:
+    """Dropped episodes (null returns) and a run without held-out contexts (null held-out
+    returns) included: a reader that validates against the embedded schemas accepts the log."""
+    import jsonschema
+    from mcap.reader import make_reader
+
+    config = tiny_config(task="faulty_quadratic", on_bad_return="drop",
+                         task_options={"fault": "nan", "fault_after": 0.5})
+    config = replace(config, schedule=replace(config.schedule, eval_contexts=0))
+    out = run(config, tmp_path / "run")
+    topics = set()
+    with open(out / "log.mcap", "rb") as stream:
+        for schema, channel, message in make_reader(stream).iter_messages():
+            record = json.loads(message.data)
+            jsonschema.validate(record, json.loads(schema.data))
+            topics.add(channel.topic)
+            if channel.topic == "/trials":
+                assert record["final_eval_return"] is None
+    assert topics == {"/iterations", "/episodes", "/trials"}
 
 
 @pytest.mark.slow

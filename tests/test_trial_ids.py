@@ -33,7 +33,8 @@ def test_chosen_trials_equal_the_full_run_and_pool_in_the_report(tmp_path: Path)
     summary = pd.read_csv(tmp_path / "report" / "summary.csv")
     assert summary.trials.tolist() == [3] and summary.runs.tolist() == [3]
     again = write_report([tmp_path / "full", tmp_path / "sweep"], tmp_path / "both")
-    assert any("repeat the same numbers" in w for w in again.warnings)
+    assert sum("left out" in w for w in again.warnings) == 3  # each trial counts once
+    assert pd.read_csv(tmp_path / "both" / "summary.csv").trials.tolist() == [3]
 
 
 def test_a_run_of_chosen_trials_resumes(tmp_path: Path) -> None:

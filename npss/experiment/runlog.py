@@ -49,7 +49,7 @@ _SCHEMAS: dict[str, dict[str, Any]] = {
         "properties": {
             "trial": {"type": "integer"},
             "iteration": {"type": "integer"},
-            "returns": {"type": "array", "items": {"type": "number"}},
+            "returns": {"type": "array", "items": {"type": ["number", "null"]}},  # null: dropped
             "contexts": {"type": "array", "items": {"type": "array", "items": {"type": "number"}}},
             "details": {"type": "object"},
         },
@@ -57,9 +57,10 @@ _SCHEMAS: dict[str, dict[str, Any]] = {
     "/trials": {
         "type": "object",
         "properties": {
-            key: {"type": "number"}
-            for key in ("trial", "seed", "iterations", "rollouts", "final_mean_return",
-                        "best_mean_return", "final_eval_return", "wall_time")
+            **{key: {"type": "integer"} for key in ("trial", "seed", "iterations", "rollouts")},
+            **{key: {"type": ["number", "null"]}  # null: none (e.g. no held-out contexts)
+               for key in ("final_mean_return", "best_mean_return", "final_eval_return",
+                           "wall_time")},
         },
     },
 }
@@ -98,7 +99,8 @@ class RunLog:
         suffix = ".resume" if replay else ""
         self._paths = [self.out_dir / (CSV_NAME + suffix), self.out_dir / (MCAP_NAME + suffix)]
         self._csv_file = open(self._paths[0], "w", newline="", encoding="utf-8")  # noqa: SIM115
-        self._csv = csv.DictWriter(self._csv_file, fieldnames=self.columns, restval="nan")
+        self._csv = csv.DictWriter(self._csv_file, fieldnames=self.columns, restval="nan",
+                                   lineterminator="\n")  # not the csv module's default \r\n
         self._csv.writeheader()
         self._mcap_file = open(self._paths[1], "wb")  # noqa: SIM115
         self._mcap = Writer(self._mcap_file, compression=CompressionType.ZSTD)

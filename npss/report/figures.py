@@ -40,7 +40,7 @@ def _pyplot() -> Any:
 
 def plot_curves(
     ax: Any, curves: pd.DataFrame, x: str, band_k: float,
-    styles: dict[str, tuple[str, str]], trials: dict[str, int], log_y: bool = False,
+    styles: dict[str, tuple[str, str]], trials: dict[str, str], log_y: bool = False,
     limits: tuple[float, float] | None = None,
 ) -> None:
     """Draw each label's mean against column ``x`` with a band of mean +- band_k std; an empty
@@ -64,7 +64,7 @@ def plot_curves(
         if limits is not None:
             lower, upper = np.clip(lower, *limits), np.clip(upper, *limits)
         ax.plot(c[x].to_numpy(), centre, color=color, linestyle=linestyle,
-                label=f"{label} ({trials[label]} trials)")
+                label=f"{label} ({trials[label]})")
         ax.fill_between(c[x].to_numpy(), lower, upper, color=color, alpha=BAND_ALPHA,
                         linewidth=0)
     if log_y:
@@ -85,7 +85,7 @@ def _band_text(band_k: float, ddof: int, log_y: bool = False, rates: bool = Fals
 
 def returns_figure(
     df: pd.DataFrame, task: str, band_k: float, ddof: int,
-    styles: dict[str, tuple[str, str]], trials: dict[str, int],
+    styles: dict[str, tuple[str, str]], trials: dict[str, str],
 ) -> Any:
     """Fig. 3/4 left: average return of the exploratory episodes, and the held-out return of
     the policy mean, against the number of rollouts."""
@@ -104,7 +104,7 @@ def returns_figure(
 
 def time_figure(
     df: pd.DataFrame, task: str, columns: tuple[str, ...], title: str, band_k: float,
-    ddof: int, styles: dict[str, tuple[str, str]], trials: dict[str, int],
+    ddof: int, styles: dict[str, tuple[str, str]], trials: dict[str, str],
 ) -> Any:
     """Fig. 3/4 centre and right: seconds per iteration in ``columns`` (summed), log axis,
     against the iteration (iterations >= 1)."""
@@ -138,7 +138,7 @@ def has_details(df: pd.DataFrame) -> bool:
 
 def details_figure(
     df: pd.DataFrame, task: str, band_k: float, ddof: int,
-    styles: dict[str, tuple[str, str]], trials: dict[str, int],
+    styles: dict[str, tuple[str, str]], trials: dict[str, str],
 ) -> Any:
     """Task details against rollouts: collision rates (exploratory and held-out), the held-out
     distance to the target (hole reaching: the tip's, in metres; log axis) and success rate.
@@ -171,6 +171,19 @@ def save_figure(fig: Any, stem: Path) -> list[Path]:
     return paths
 
 
+def trial_counts(df: pd.DataFrame) -> dict[str, str]:
+    """The legend's trial count per label: "5 trials", "1 trial", or "2 trials, 1 ending
+    early" when trials stop before the label's last iteration (a killed run: from there on the
+    curve and its band rest on fewer trials)."""
+    last = df.groupby(["label", "run", "trial"]).iteration.max()
+    counts = {}
+    for label, ends in last.groupby(level="label"):
+        early = int((ends < ends.max()).sum())
+        counts[label] = (f"{len(ends)} trial{'s' * (len(ends) != 1)}"
+                         + (f", {early} ending early" if early else ""))
+    return counts
+
+
 def write_task_figures(
     df: pd.DataFrame, task: str, band_k: float, ddof: int,
     styles: dict[str, tuple[str, str]], out_dir: Path, suffix: str,
@@ -178,8 +191,7 @@ def write_task_figures(
     """The figures of one task (file names ``<name><suffix>.png/.pdf``): returns,
     selection_time, total_time, query_time, and details where the logs have task details."""
     present = {label: styles[label] for label in ordered_labels(df)}
-    trials = df.groupby("label")[["run", "trial"]].apply(lambda g: len(g.drop_duplicates()))
-    trials = {label: int(n) for label, n in trials.items()}
+    trials = trial_counts(df)
     figures = {
         "returns": returns_figure(df, task, band_k, ddof, present, trials),
         "selection_time": time_figure(

@@ -220,22 +220,34 @@ def variant_labels(runs: Sequence[Run]) -> list[str]:
     return labels
 
 
-def _seed_warnings(runs: Sequence[Run], labels: Sequence[str]) -> list[str]:
-    """A warning for each run whose trials repeat those of an earlier run (same configuration,
-    seed and trial index). Runs that split one study by ``trial_ids`` do not overlap."""
-    seen: dict[tuple[str, str, Any, int], Path] = {}
+def _repeated_trials(runs: Sequence[Run], labels: Sequence[str]
+                     ) -> tuple[list[str], list[set[int]]]:
+    """Trials that repeat a trial of another run (same configuration, seed and trial index:
+    the same numbers, e.g. a folder passed twice, or a killed run next to its rerun): each is
+    kept once, in the run that logged the most of its iterations, and left out elsewhere with a
+    warning. Returns the warnings and, per run, the trials to leave out. Runs that split one
+    study by ``trial_ids`` do not overlap."""
+    owners: dict[tuple[str, str, Any, int], list[tuple[int, int]]] = {}
+    for index, (run, label) in enumerate(zip(runs, labels, strict=True)):
+        if "trial" not in run.rows:
+            continue
+        counts = run.rows["trial"].astype(int).value_counts()
+        for trial, count in counts.items():
+            key = (run.config["task"], label, run.config.get("seed"), int(trial))
+            owners.setdefault(key, []).append((index, int(count)))
+    left_out: list[set[int]] = [set() for _ in runs]
     warnings = []
-    for run, label in zip(runs, labels, strict=True):
-        trials = sorted({int(t) for t in run.rows["trial"].unique()}) if "trial" in run.rows else []
-        keys = [(run.config["task"], label, run.config.get("seed"), t) for t in trials]
-        repeated = [k for k in keys if k in seen]
-        if repeated:
-            warnings.append(f"{run.folder}: same configuration, seed {repeated[0][2]} and trial "
-                            f"{repeated[0][3]} as {seen[repeated[0]]}; its trials repeat the same "
-                            "numbers (pooled anyway)")
-        for key in keys:
-            seen.setdefault(key, run.folder)
-    return warnings
+    for (_, _, seed, trial), holders in owners.items():
+        if len(holders) < 2:
+            continue
+        keep = max(holders, key=lambda h: h[1])[0]  # the first of the longest
+        for index, _ in holders:
+            if index != keep:
+                left_out[index].add(trial)
+                warnings.append(f"{runs[index].folder}: same configuration, seed {seed} and "
+                                f"trial {trial} as {runs[keep].folder}; left out (the same "
+                                "numbers would count twice)")
+    return warnings, left_out
 
 
 def load_runs(paths: Sequence[Path | str]) -> tuple[pd.DataFrame, list[str]]:
@@ -247,11 +259,16 @@ def load_runs(paths: Sequence[Path | str]) -> tuple[pd.DataFrame, list[str]]:
     check_comparable(runs)
     labels = variant_labels(runs)
     warnings = [f"{run.folder}: {'; '.join(run.warnings)}" for run in runs if run.warnings]
-    warnings += _seed_warnings(runs, labels)
+    repeated, left_out = _repeated_trials(runs, labels)
+    warnings += repeated
     frames = [
-        run.rows.assign(run=str(run.folder), task=run.config["task"],
-                        learner=run.config["learner"], label=label)
-        for run, label in zip(runs, labels, strict=True)
+        run.rows[~run.rows["trial"].astype(int).isin(skip)] if skip else run.rows
+        for run, skip in zip(runs, left_out, strict=True)
+    ]
+    frames = [
+        rows.assign(run=str(run.folder), task=run.config["task"],
+                    learner=run.config["learner"], label=label)
+        for rows, run, label in zip(frames, runs, labels, strict=True)
     ]
     return pd.concat(frames, ignore_index=True), warnings
 

@@ -27,8 +27,11 @@ def _rate(value: float) -> str:
     return f"{_number(100 * value, 3)} %" if math.isfinite(value) else "–"
 
 
-def _pm(mean: float, std: float) -> str:
-    return "–" if not math.isfinite(mean) else f"{_number(mean)} ± {_number(std, 2)}"
+def _pm(mean: float, std: float, trials: int) -> str:
+    """mean ± std; with one trial there is no spread to show (not a spread of 0)."""
+    if not math.isfinite(mean):
+        return "–"
+    return f"{_number(mean)} ± {_number(std, 2) if trials > 1 else '– (1 trial)'}"
 
 
 def table_rows(summary: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
@@ -43,12 +46,12 @@ def table_rows(summary: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
         trials = f"{r.trials}" + (f" ({r.incomplete_trials} incomplete)"
                                   if r.incomplete_trials else "")
         cells = [r.task, r.learner, f"{trials} in {r.runs} run{'s' * (r.runs > 1)}",
-                 _pm(r.final_return_mean, r.final_return_std), _number(r.best_return),
+                 _pm(r.final_return_mean, r.final_return_std, r.trials), _number(r.best_return),
                  _number(r.rollouts_to_95pct, 6),
                  *(_number(getattr(r, f"{p}_median_s"), 3)
                    for p in ("t_weighting", "t_fitting", "t_sampling", "t_rollout")),
                  _number(r.wall_time_s, 4),
-                 _pm(r.final_eval_return_mean, r.final_eval_return_std)]
+                 _pm(r.final_eval_return_mean, r.final_eval_return_std, r.trials)]
         cells += [_rate(getattr(r, name)) if rate else _number(getattr(r, name), 3)
                   for name, rate in details]
         rows.append(cells)
