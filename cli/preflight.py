@@ -51,19 +51,24 @@ def check_writable(folder: Path, key: str) -> None:
         tempfile.TemporaryDirectory(dir=existing, prefix=".npss-probe-").cleanup()
     except OSError as error:
         raise PreflightError(f"{key}={folder}: cannot create folders in {existing} "
-                          f"({error.strerror or type(error).__name__})") from None
+                             f"({error.strerror or type(error).__name__})") from None
 
 
 def check_job_folder(folder: Path, config: Any, resume: str | None, multirun: bool) -> None:
     """PreflightError if the job's run ``config`` cannot run in ``folder``: it holds a run and
     ``resume`` is not "auto", or it holds a run whose stored config differs (``resume=auto``)."""
-    from npss.experiment.runlog import CSV_NAME, MCAP_NAME
-    from npss.experiment.runner import RunError, config_differences, load_config
+    from npss.experiment.runner import (
+        CONFIG_NAME,
+        RunError,
+        config_differences,
+        holds_run,
+        load_config,
+    )
 
     key = "hydra.sweep.dir" if multirun else "hydra.run.dir"
     check_writable(folder, key)
     if resume == "auto":
-        if not (folder / "config.yaml").exists():
+        if not (folder / CONFIG_NAME).exists():
             return
         try:
             stored = load_config(folder)
@@ -72,9 +77,9 @@ def check_job_folder(folder: Path, config: Any, resume: str | None, multirun: bo
         differences = config_differences(stored, config)
         if differences:
             raise PreflightError(f"resume=auto: {folder} holds a run with another config "
-                              f"({differences}); use a new {key}")
+                                 f"({differences}); use a new {key}")
         return
-    if (folder / CSV_NAME).exists() or (folder / MCAP_NAME).exists():
+    if holds_run(folder):
         hint = ("re-run the sweep with resume=auto to continue its jobs" if multirun else
                 f"continue it with npss-run resume={folder}")
         raise PreflightError(f"{folder} already holds a run; {hint}")
@@ -93,5 +98,5 @@ def check_sweeper_params(cfg: Any) -> None:
             continue
         if OmegaConf.select(cfg, str(key), default="<missing>") == "<missing>":
             raise PreflightError(f"hydra.sweeper.params: {key} is not a key of learner="
-                             f"{cfg.learner.name} task={cfg.task.name}; the sweeper would fail "
-                             "in its first job")
+                                 f"{cfg.learner.name} task={cfg.task.name}; the sweeper would "
+                                 "fail in its first job")

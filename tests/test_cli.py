@@ -145,10 +145,24 @@ def test_help_describes_npss_not_hydra(tmp_path: Path) -> None:
 
 
 def test_sweep_expansion_is_hydras_own() -> None:
-    from npss.cli.run import ConfigError, _expand
+    from npss.cli.compose import ConfigError, expand
 
-    jobs = _expand(["learner=eager,memory", "seed=1,2", "task=hole"], multirun=True)
+    jobs = expand(["learner=eager,memory", "seed=1,2", "task=hole"], multirun=True)
     assert jobs == [[f"learner={learner}", f"seed={seed}", "task=hole"]
                     for learner in ("eager", "memory") for seed in (1, 2)]
     with pytest.raises(ConfigError, match="needs -m"):
-        _expand(["learner=eager,memory"], multirun=False)
+        expand(["learner=eager,memory"], multirun=False)
+
+
+@pytest.mark.parametrize(("argv", "flags", "overrides"), [
+    (["--cfg", "job", "learner=eager"], {"--cfg"}, ["learner=eager"]),
+    (["--cfg=job", "learner=eager"], {"--cfg"}, ["learner=eager"]),
+    (["-cn", "config", "seed=1", "-m"], {"-cn", "-m"}, ["seed=1"]),
+    (["--info", "defaults", "seed=1"], {"--info"}, ["seed=1"]),
+    (["--info", "seed=1"], {"--info"}, ["seed=1"]),
+    (["seed=1", "-p", "learner", "--cfg", "job"], {"-p", "--cfg"}, ["seed=1"]),
+])
+def test_the_values_of_hydras_flags_are_not_overrides(argv, flags, overrides) -> None:
+    from npss.cli.run import _split_argv
+
+    assert _split_argv(argv) == (flags, overrides)

@@ -234,5 +234,13 @@ def from_hydra(cfg: Any) -> RunConfig:
     )
 
 
+def to_hydra_tree(config: RunConfig) -> dict[str, Any]:
+    """The nesting of a composed Hydra config for ``config`` (the inverse of
+    :func:`from_hydra`): ``task`` and ``learner`` are groups holding ``name`` and the options."""
+    data = config.as_dict()
+    return {"task": {"name": data.pop("task"), **data.pop("task_options")},
+            "learner": {"name": data.pop("learner"), **data.pop("learner_options")}, **data}
+
+
 __all__ = ["NON_RESULT_KEYS", "RunConfig", "RunSchema", "Schedule", "from_hydra",
-           "register_schemas"]
+           "register_schemas", "to_hydra_tree"]

@@ -56,13 +56,18 @@ def run(config: RunConfig, out_dir: Path | str, *, progress: bool | None = None)
     """Run ``config`` into the new run folder ``out_dir``; returns the folder."""
     out_dir = Path(out_dir)
     config = config.resolved()
-    if (out_dir / CSV_NAME).exists() or (out_dir / MCAP_NAME).exists():
+    if holds_run(out_dir):
         raise RunError(f"{out_dir} already holds a run; continue it with resume={out_dir}")
     _prepare_folder(out_dir)
     _write_atomic(out_dir / CONFIG_NAME, yaml.safe_dump(config.as_dict(), sort_keys=False))
     states: dict[int, dict[str, Any] | None] = dict.fromkeys(config.trial_list)
     _execute(config, out_dir, states, replay=[], progress=progress)
     return out_dir
+
+
+def holds_run(out_dir: Path | str) -> bool:
+    """Whether ``out_dir`` holds a run's logs (a new run there would overwrite them)."""
+    return (Path(out_dir) / CSV_NAME).exists() or (Path(out_dir) / MCAP_NAME).exists()
 
 
 def resume(
@@ -352,4 +357,4 @@ def _parallel_steps(
 
 
 __all__ = ["CONFIG_NAME", "RunError", "RunInterrupted", "UnusableRunFolder", "config_differences",
-           "load_config", "resume", "run"]
+           "holds_run", "load_config", "resume", "run"]

@@ -1,0 +1,136 @@
+"""Composing ``npss-run``'s configuration: the job overrides of a command (a sweep expanded as
+Hydra expands it), each composed from conf/ into the validated RunConfig, and every composition
+error turned into one line (``ConfigError``) naming the key."""
+
+from __future__ import annotations
+
+from typing import Any
+
+EXIT_BAD_CONFIG = 2
+
+
+class ConfigError(ValueError):
+    """A problem reported as one line; ``exit_code`` 2 (a bad configuration) unless given."""
+
+    def __init__(self, message: str, exit_code: int = EXIT_BAD_CONFIG) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+def key_value(override: str) -> tuple[str, str, str | None]:
+    """(prefix "+", "~" or "", key, value or None) of a command-line override."""
+    prefix = override[0] if override[:1] in ("+", "~") else ""
+    key, sep, value = override[len(prefix):].partition("=")
+    return prefix, key, value if sep else None
+
+
+def boolean(key: str, value: str) -> bool:
+    """A command-line true/false (any case); anything else is a ConfigError naming ``key``."""
+    if value.strip().lower() not in ("true", "false"):
+        raise ConfigError(f"{key} must be true or false, got {value!r}")
+    return value.strip().lower() == "true"
+
+
+def expand(overrides: list[str], multirun: bool) -> list[list[str]]:
+    """Every job's override list, expanded by Hydra's own sweeper machinery (the cartesian
+    product of the sweep overrides, in Hydra's order)."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
+
+    try:
+        parsed = OverridesParser.create().parse_overrides(overrides)
+    except HydraException as error:
+        raise ConfigError(_first_line(str(error))) from None
+    sweeps = [o for o in parsed if o.is_sweep_override()]
+    if sweeps and not multirun:
+        raise ConfigError(f"{sweeps[0].input_line}: a sweep needs -m (--multirun)")
+    return [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
+
+
+def compose_run_config(overrides: list[str], with_hydra: bool = False) -> Any:
+    """Compose conf/ with ``overrides`` and build the validated RunConfig (ConfigError if not).
+    With ``with_hydra``, the ``hydra`` overrides are composed (and so checked) too, and the
+    result is (RunConfig, the composed config with its ``hydra`` node); otherwise they are left
+    out and the result is the RunConfig."""
+    from hydra import compose, initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    from npss.experiment.config import from_hydra
+    from npss.experiment.objective import check_objective
+    from npss.registry import task_class
+
+    if not with_hydra:
+        overrides = [o for o in overrides if not o.lstrip("+~").startswith("hydra")]
+    for prefix, key, _ in map(key_value, overrides):
+        if prefix == "~" and not key.startswith("hydra"):
+            raise ConfigError(f"~{key}: removing a key is not supported; set it, e.g. "
+                              f"{key}=<value>")
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_module(config_module="npss.conf", version_base="1.3"):
+            cfg = compose(config_name="config", overrides=overrides,
+                          return_hydra_config=with_hydra)
+        _check_booleans(cfg, overrides)
+        config = from_hydra(_without_hydra(cfg) if with_hydra else cfg)
+        check_objective(cfg.objective, task_class(config.task).detail_names)
+        return (config, cfg) if with_hydra else config
+    except (HydraException, OmegaConfBaseException) as error:
+        raise ConfigError(_describe(error)) from None
+    except (ValueError, TypeError) as error:
+        raise ConfigError(str(error)) from None
+    finally:
+        GlobalHydra.instance().clear()
+
+
+def _without_hydra(cfg: Any) -> Any:
+    """A copy of a composed config without its ``hydra`` node (whose job fields, e.g. the
+    ``hydra.job.num`` of a sweep's subdir, resolve only when Hydra runs)."""
+    from omegaconf import open_dict
+
+    copy = cfg.copy()
+    with open_dict(copy):
+        del copy["hydra"]
+    return copy
+
+
+def _check_booleans(cfg: Any, overrides: list[str]) -> None:
+    """OmegaConf turns any number into a bool (``progress=2`` is true); a boolean key set on the
+    command line must read true or false."""
+    from omegaconf import OmegaConf
+    from omegaconf.nodes import BooleanNode
+
+    for _, key, value in map(key_value, overrides):
+        if value is None or key.startswith("hydra") or "/" in key:
+            continue
+        parent, _, leaf = key.rpartition(".")
+        node = OmegaConf.select(cfg, parent) if parent else cfg
+        node = node._get_node(leaf) if hasattr(node, "_get_node") else None
+        if isinstance(node, BooleanNode):
+            boolean(key, value)
+
+
+def _first_line(text: str) -> str:
+    return text.strip().splitlines()[0] if text.strip() else text
+
+
+def _describe(error: BaseException) -> str:
+    """One line for a Hydra/OmegaConf composition error, from the exception's type and fields."""
+    from hydra.errors import ConfigCompositionException, MissingConfigException
+    from omegaconf.errors import ConfigAttributeError, ConfigKeyError, OmegaConfBaseException
+
+    if isinstance(error, MissingConfigException) and error.options:
+        group, _, name = (error.missing_cfg_file or "").rpartition("/")
+        return (f"{group}={name}: no such {group or 'config'}; available: "
+                f"{', '.join(sorted(error.options))}")
+    cause = error
+    if isinstance(error, ConfigCompositionException) and error.__cause__ is not None:
+        cause = error.__cause__
+    if isinstance(cause, OmegaConfBaseException):
+        message = _first_line(cause.msg or type(cause).__name__)
+        if isinstance(cause, ConfigKeyError | ConfigAttributeError):
+            message += " (check the spelling; npss-run --cfg job lists every key)"
+        return f"{cause.full_key}: {message}" if cause.full_key else message
+    return _first_line(str(error)) or type(error).__name__
