@@ -65,6 +65,12 @@ def _cholesky_rows(matrices: Array) -> tuple[Array, NDArray[np.bool_]]:
     return factors, ok
 
 
+#: The relative jitters (times tr(matrix) / d) tried in turn on a matrix that is not numerically
+#: positive definite (docs/algorithms.md#sec-9 item 7): the proposal covariances, the eager
+#: learner's exploration shape and C-REPS's covariance.
+JITTER_LEVELS = (1e-10, 1e-8, 1e-6, 1e-4)
+
+
 def jittered_cholesky(
     matrices: Array, levels: tuple[float, ...], scale: Array | float | None = None
 ) -> JitteredCholesky:

@@ -19,7 +19,8 @@ from numpy.typing import NDArray
 Array = NDArray[np.float64]
 
 #: Contexts may lie outside the box by at most this much (relative to the box width); larger
-#: excursions raise, smaller ones are clipped onto the box. Contexts are never silently moved.
+#: excursions raise, smaller ones (rounding) are clipped onto the box, so a context is never
+#: moved by more than this.
 CONTEXT_TOLERANCE = 1e-9
 
 

@@ -1,6 +1,5 @@
 """npss.weighting.local_duals: the batched Newton against per-query scipy.optimize.minimize of the
-dual
-written with scipy.special.logsumexp(..., b=q), and the optimality conditions
+dual written with scipy.special.logsumexp(..., b=q), and the optimality conditions
 (docs/algorithms.md#sec-3)."""
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """npss.weighting.dual: the dual against a naive scipy formula, its gradient against finite
-differences,
-the solver's optimality conditions, and the invariances of docs/algorithms.md#sec-3.7."""
+differences, the solver's optimality conditions, and the invariances of
+docs/algorithms.md#sec-3.7."""
 
 from __future__ import annotations
 

@@ -3,8 +3,8 @@
 | name   | paper        | weighting (where)            | policy fitting (where)           |
 |--------|--------------|------------------------------|----------------------------------|
 | eager  | Alg. 1       | global NP-REPS dual (tell)   | weighted GP (tell)               |
-| memory | Alg. 2       | local dual per query (ask)   | local linear Gaussian, CECER (ask) |
-| hybrid | Alg. 3       | global NP-REPS dual (tell)   | local linear Gaussian, CECER (ask) |
+| memory | Alg. 2       | local dual per query (ask)   | local Gaussian regression, CECER (ask) |
+| hybrid | Alg. 3       | global NP-REPS dual (tell)   | local Gaussian regression, CECER (ask) |
 | creps  | related work | global C-REPS dual (tell)    | linear-Gaussian policy (tell)    |
 
 Memory and hybrid share :class:`npss.learners.local.LocallyWeightedLearner` and differ only in

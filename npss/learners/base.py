@@ -1,4 +1,4 @@
-"""The learner interface (docs/algorithms.md#sec-2, engineering.md B.2).
+"""The learner interface (docs/algorithms.md#sec-2).
 
 One loop owned by the runner serves every learner::
 
@@ -32,7 +32,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from npss.numerics import jittered_cholesky
+from npss.numerics import JITTER_LEVELS, jittered_cholesky
 from npss.samples import Array, Samples
 
 TIME_KEYS = ("t_weighting", "t_fitting")
@@ -41,7 +41,7 @@ SAMPLING_KEYS = ("sample_jitter",)
 
 #: Jitter factors (times tr(Sigma)/D) tried in turn when a proposal covariance is not
 #: numerically positive definite; default (not from the paper), docs/algorithms.md#sec-9 item 7.
-SAMPLING_JITTER = (0.0, 1e-10, 1e-8, 1e-6, 1e-4)
+SAMPLING_JITTER = (0.0, *JITTER_LEVELS)
 
 
 @dataclass(frozen=True)

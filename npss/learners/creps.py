@@ -22,7 +22,7 @@ import numpy as np
 
 from npss.fitting.regression import weighted_linear_gaussian
 from npss.learners.base import Learner, Timer
-from npss.numerics import blas_threads, jittered_cholesky
+from npss.numerics import JITTER_LEVELS, blas_threads, jittered_cholesky
 from npss.preprocessing import box_normalise
 from npss.samples import Array, Samples
 from npss.weighting.global_weighting import GlobalWeighting, GlobalWeightingConfig
@@ -38,7 +38,7 @@ class CREPSConfig(GlobalWeightingConfig):
     ridge: float = 1e-4
     """rho on the non-bias columns of the mean fit; default 1e-4, bolero's ridge
     (docs/algorithms.md#sec-4)."""
-    covariance_jitter_levels: tuple[float, ...] = (1e-10, 1e-8, 1e-6, 1e-4)
+    covariance_jitter_levels: tuple[float, ...] = JITTER_LEVELS
     """delta / (tr(Sigma) / D) tried in turn if Sigma's Cholesky fails; default
     (docs/algorithms.md#sec-9 item 7)."""
     fit_threads: int = 1

@@ -6,7 +6,9 @@
 
 docs/algorithms.md#sec-5.10. ``tell`` runs the weighting step
 (``npss.weighting.global_weighting``, NP-REPS with whitened Nystrom features) and the fitting step:
-mean-1 weights d = n p, the weighted mean and std of theta per dimension, Y = (Theta - theta_p) / s,
+mean-1 weights d = n p, the prior mean m(c) (``gp_prior_mean``: by default a weighted linear fit
+of theta on the context, or the weighted mean theta_p) and the weighted std s of theta - m(c) per
+dimension, Y = (Theta - m(C)) / s,
 ML-II of the GP hyperparameters on a deterministic weight-stratified subsample (warm-started,
 capped), then the policy GP on all kept points: with ``gp_method`` = "sparse" (default) the DTC
 GP on at most ``gp_inducing_points`` greedily chosen inducing contexts, O(n m^2)
@@ -14,14 +16,14 @@ GP on at most ``gp_inducing_points`` greedily chosen inducing contexts, O(n m^2)
 policy (docs/algorithms.md#sec-5.8): jitter levels, then the previous hyperparameters, then the
 previous policy (before any policy exists: the task's initial distribution). ``ask`` evaluates
 the GP at all Q contexts at once (docs/algorithms.md#sec-8.3) and returns the search distribution
-N(theta_p + s * mu(c*), kappa sigma_*^2(c*) diag(s) R diag(s)), R the correlation matrix of
+N(m(c*) + s * mu(c*), kappa sigma_*^2(c*) diag(s) R diag(s)), R the correlation matrix of
 ``exploration_shape`` (I for "diagonal", R(c*) per context for "local"); the base class samples
 it.
 
 Exploration control (``exploration_control``, default "entropy"): the scalar kappa is set in
-every ``tell`` so that the mean entropy of the new search distribution at the contexts of the newest
-generation (the samples the previous policy drew, found by ``GenerationTracker``) is the mean
-entropy of those samples' own covariances minus gamma = gamma_per_dim * D::
+every ``tell`` so that the mean entropy of the new search distribution (over fixed reference
+contexts, below) is the mean entropy of the newest generation's own covariances (the samples the
+previous policy drew, found by ``GenerationTracker``) minus gamma = gamma_per_dim * D::
 
     H_raw(c) = 1/2 sum_j log(2 pi e s_j^2 sigma_*^2(c)) + 1/2 log det R(c),
     H_prev = mean_i H(Sigma_i), i newest
@@ -32,10 +34,9 @@ context distribution (seeded, so runs and resumptions agree): like the previous 
 they are not training points, at which the GP variance would be smaller (measured: evaluating
 H_raw at the newest samples' own contexts let the proposals' entropy *rise* 0.6 nats per
 iteration at lengthscale 0.3). So the proposals' entropy falls by gamma per iteration while the GP
-keeps the shape (per dimension
-s_j, and the context dependence sigma_*^2(c), "determined by density of data"). With "none",
-kappa = 1: the exploration is the ML-II predictive variance, which does not shrink (ML-II keeps
-sigma_n near the weighted spread of theta).
+keeps the shape (per dimension s_j, and the context dependence sigma_*^2(c), "determined by
+density of data"). With "none", kappa = 1: the exploration is the ML-II predictive variance,
+which does not shrink (ML-II keeps sigma_n near the weighted spread of theta).
 """
 
 from __future__ import annotations
@@ -57,7 +58,13 @@ from npss.fitting.gp import (
 )
 from npss.fitting.local_fit import MAX_GAMMA_PER_DIM, GenerationTracker
 from npss.learners.base import Learner, Timer
-from npss.numerics import TINY_WEIGHT, blas_threads, jittered_cholesky, packed_products
+from npss.numerics import (
+    JITTER_LEVELS,
+    TINY_WEIGHT,
+    blas_threads,
+    jittered_cholesky,
+    packed_products,
+)
 from npss.numerics import unpack as unpack_packed
 from npss.preprocessing import standardise_contexts
 from npss.samples import Array, Samples
@@ -71,7 +78,7 @@ REFERENCE_SEED = 20160901
 EXPLORATION_SHAPES = ("diagonal", "full", "posterior", "local")
 #: Relative jitters tried on the residual correlation matrices of the "full", "posterior" and
 #: "local" shapes.
-SHAPE_JITTERS = (1e-10, 1e-8, 1e-6, 1e-4)
+SHAPE_JITTERS = JITTER_LEVELS
 
 FALLBACKS = ("none", "previous hyperparameters", "previous policy", "initial distribution")
 
@@ -187,8 +194,8 @@ class EagerConfig(GlobalWeightingConfig):
     pull the mean towards a constant, while the optimal parameters change strongly with the hole
     position; with the linear prior the held-out distance on the hole task was 0.626 m at iteration
     140 against 0.819 m at 150 (1 trial each), and the cart-pole final exploratory return 500.0 (2
-    trials). On the quadratic task (a sinusoidal optimum) it was a
-    little slower (held-out return -1.47 against -0.81 after 15 iterations, 1 seed)."""
+    trials). On the quadratic task (a sinusoidal optimum) it was a little slower (held-out return
+    -1.47 against -0.81 after 15 iterations, 1 seed)."""
     gamma_per_dim: float = 0.01
     """Entropy drop per iteration of the controlled exploration, gamma = gamma_per_dim * D nats
     (0.3 for the 30-D hole task). Default (not from the paper), measured (docs/ablations.md,

@@ -2,14 +2,14 @@
 (Alg. 3); docs/algorithms.md, sections 6, 7 and 8.1.
 
 Both answer every query context c* the same way: the adaptive locality q over the memory, fit
-weights P, a locally weighted linear Gaussian with CECER (:mod:`npss.fitting.local_fit`). They
-differ only where the paper says they differ:
+weights P, a locally weighted Gaussian regression of theta on the context (linear, or with the
+squares of the context coordinates: ``local_features``) with CECER (:mod:`npss.fitting.local_fit`).
+They differ only where the paper says they differ:
 
-| learner | fit weights P per query                     | where the weights are computed        |
-|---------|---------------------------------------------|---------------------------------------|
-| memory  | a local REPS dual per query (p)             | in ``ask`` (timed as ``t_weighting``) |
-| hybrid  | u = q d / sum q d with one global dual's d  | d in ``tell``, u in ``ask``
-(``t_fitting``) |
+| learner | fit weights P per query                | where they are computed                     |
+|---------|----------------------------------------|---------------------------------------------|
+| memory  | a local REPS dual per query (p)        | in ``ask`` (timed as ``t_weighting``)       |
+| hybrid  | u = q d / sum q d, one global dual's d | d in ``tell``, u in ``ask`` (``t_fitting``) |
 
 A subclass sets ``weighting_phase`` and implements ``_fit_weights`` and
 ``_weighting_diagnostics``; the hybrid learner also overrides ``_weigh_globally``.

@@ -157,7 +157,8 @@ def weighting_diagnostics(r: dict[str, Array], degenerate: bool) -> dict[str, fl
 
 
 class MemoryLearner(LocallyWeightedLearner):
-    """Alg. 2: per query, locality, local dual in (eta, nu), local linear Gaussian with CECER."""
+    """Alg. 2: per query, locality, local dual in (eta, nu), local Gaussian regression (squares of
+    the context by default, ``MemoryConfig.local_features``) with CECER."""
 
     name: ClassVar[str] = "memory"
     Config: ClassVar[type] = MemoryConfig

@@ -215,9 +215,8 @@ def solve_dual(
     largest = float(np.max(-log_q[np.isfinite(log_q)]))
     epsilon = min(float(epsilon), largest) if largest > 0 else float(epsilon)
     # The solver works on y = [log eta, v] (docs/algorithms.md#sec-3.8): the same minimum, but when
-    # the KL
-    # bound cannot bind (e.g. most returns tied at the maximum, late in cart-pole) eta runs to
-    # its lower bound in a few steps instead of crawling there in thousands.
+    # the KL bound cannot bind (e.g. most returns tied at the maximum, late in cart-pole) eta runs
+    # to its lower bound in a few steps instead of crawling there in thousands.
     y0 = np.zeros(1 + k)
     y0[0] = np.log(min(max(float(eta0), low), high))
     if v0 is not None:

@@ -1,11 +1,12 @@
-"""The global weighting step of the eager and hybrid learners (paper Alg. 1 and 3, weighting step).
+"""The global weighting step of the eager and hybrid learners (paper Alg. 1 and 3, weighting step)
+and of C-REPS.
 
-"Optimize the dual function g for eta and alpha; compute the global sample weights d^k." Spec
-algorithms.md docs/algorithms.md#sec-5.2 to 5.5 and 5.10, in its recommended form:
+"Optimize the dual function g for eta and alpha; compute the global sample weights d^k."
+docs/algorithms.md#sec-5.2 to 5.5 and 5.10, in its recommended form:
 
 1. returns standardised over the memory (all-equal returns: p = 1/n and a flag,
-docs/algorithms.md#sec-9 item 13); 2. features phi(c): whitened Nystrom features of an RBF kernel on
-standardised contexts c~ with the
+   docs/algorithms.md#sec-9 item 13);
+2. features phi(c): whitened Nystrom features of an RBF kernel on standardised contexts c~ with the
    RKHS penalty lambda_V ||v||^2 / 2 (``features="nystrom"``, NP-REPS), or the C-REPS features
    linear / quadratic in the box-normalised context c^ (``"linear"``, ``"quadratic"``);
 3. (l_V, lambda_V) chosen every ``cv_every`` calls by a ``cv_folds``-fold held-out dual over the
@@ -257,8 +258,8 @@ class GlobalWeighting:
 
     def select(self, contexts: Array, returns: Array) -> tuple[float, float, float]:
         """Held-out choice of (l_V, lambda_V) minimising the mean held-out dual
-        (docs/algorithms.md#sec-5.5);
-        returns (l_V, lambda_V, score), the fallback values and inf if no pair scored.
+        (docs/algorithms.md#sec-5.5); returns (l_V, lambda_V, score), the fallback values and inf
+        if no pair scored.
 
         Per lengthscale and fold the penalties are a warm-started path from strong to weak. The
         duals are solved to ``cv_gtol`` / ``cv_maxiter``, and after ``cv_race_folds`` folds the
