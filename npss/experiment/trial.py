@@ -136,17 +136,7 @@ def run_trial(
     streams = _streams(config, trial)
     eval_contexts = held_out_contexts(config, task)
     schedule, drop = config.schedule, config.on_bad_return == "drop"
-    memory: Samples | None = None
-    stats = {"rollouts": 0, "best_mean_return": -math.inf, "wall_time": 0.0,
-             "final_mean_return": math.nan, "final_eval_return": math.nan}
-    first = 0
-    if state is not None:
-        memory = Samples(**state["memory"])
-        learner.load_state_dict(state["learner"])
-        for name, generator in streams.items():
-            generator.bit_generator.state = state["rngs"][name]
-        stats = dict(state["stats"])
-        first = state["iteration"] + 1
+    memory, stats, first = _restored(state, learner, streams)
     for iteration in range(first, schedule.iterations + 1):
         start = time.perf_counter()
         where = f"trial {trial}, iteration {iteration}"
@@ -178,14 +168,10 @@ def run_trial(
         due = schedule.eval_contexts > 0 and iteration % schedule.eval_every == 0
         if due:
             evaluated = _evaluate_mean(task, learner, eval_contexts, config.seed, where, drop)
-        returns = episodes.returns[valid]
         row.update(
             trial=trial, seed=config.seed, iteration=iteration, rollouts=stats["rollouts"],
             memory_size=len(memory), dropped_episodes=int((~valid).sum()),
-            mean_return=float(np.mean(returns)) if returns.size else math.nan,
-            std_return=float(np.std(returns)) if returns.size else math.nan,
-            min_return=float(np.min(returns)) if returns.size else math.nan,
-            max_return=float(np.max(returns)) if returns.size else math.nan,
+            **_return_statistics(episodes.returns[valid]),
             eval_return=evaluated.pop("eval_return", math.nan), **evaluated,
             **_detail_means(episodes, valid, ""),
             t_sampling=t_sampling, t_rollout=t_rollout, t_tell=t_tell, t_ask=t_ask,
@@ -197,25 +183,61 @@ def run_trial(
         stats["final_mean_return"] = row["mean_return"]
         if due:
             stats["final_eval_return"] = row["eval_return"]
-        record = None
-        if config.log_episodes:
-            record = {"trial": trial, "iteration": iteration,
-                      "returns": _json_list(episodes.returns), "contexts": contexts.tolist(),
-                      "details": {d: _json_list(v) for d, v in episodes.details.items()}}
-        new_state = {
-            "trial": trial, "iteration": iteration, "stats": dict(stats),
-            "memory": {k: getattr(memory, k) for k in
-                       ("contexts", "thetas", "covariances", "returns")},
-            "learner": learner.state_dict(),
-            "rngs": {name: g.bit_generator.state for name, g in streams.items()},
-        }
-        summary = None
-        if iteration == schedule.iterations:
-            summary = {"trial": trial, "seed": config.seed, "iterations": iteration,
-                       "rollouts": stats["rollouts"], **{k: stats[k] for k in (
-                           "final_mean_return", "best_mean_return", "final_eval_return",
-                           "wall_time")}}
-        yield Step(trial, row, record, new_state, summary)
+        record = (_episode_record(trial, iteration, episodes, contexts) if config.log_episodes
+                  else None)
+        summary = (_trial_summary(trial, config.seed, iteration, stats)
+                   if iteration == schedule.iterations else None)
+        yield Step(trial, row, record, _state(trial, iteration, stats, memory, learner, streams),
+                   summary)
+
+
+def _restored(state: dict[str, Any] | None, learner: Any, streams: dict[str, Any]
+              ) -> tuple[Samples | None, dict[str, Any], int]:
+    """(memory, statistics, first iteration) of a trial: fresh, or restored from a checkpoint
+    ``state`` (the learner's state and the generators' positions are restored in place)."""
+    if state is None:
+        stats = {"rollouts": 0, "best_mean_return": -math.inf, "wall_time": 0.0,
+                 "final_mean_return": math.nan, "final_eval_return": math.nan}
+        return None, stats, 0
+    learner.load_state_dict(state["learner"])
+    for name, generator in streams.items():
+        generator.bit_generator.state = state["rngs"][name]
+    return Samples(**state["memory"]), dict(state["stats"]), state["iteration"] + 1
+
+
+def _return_statistics(returns: np.ndarray) -> dict[str, float]:
+    """mean, std (ddof 0), min and max of the iteration's kept returns (NaN if none)."""
+    if not returns.size:
+        return dict.fromkeys(("mean_return", "std_return", "min_return", "max_return"), math.nan)
+    return {"mean_return": float(np.mean(returns)), "std_return": float(np.std(returns)),
+            "min_return": float(np.min(returns)), "max_return": float(np.max(returns))}
+
+
+def _episode_record(trial: int, iteration: int, episodes: Episodes, contexts: np.ndarray
+                    ) -> dict[str, Any]:
+    """The /episodes message of an iteration (dropped episodes' values are null)."""
+    return {"trial": trial, "iteration": iteration, "returns": _json_list(episodes.returns),
+            "contexts": contexts.tolist(),
+            "details": {d: _json_list(v) for d, v in episodes.details.items()}}
+
+
+def _state(trial: int, iteration: int, stats: dict[str, Any], memory: Samples, learner: Any,
+           streams: dict[str, Any]) -> dict[str, Any]:
+    """Everything a checkpoint needs to continue the trial after ``iteration``."""
+    return {
+        "trial": trial, "iteration": iteration, "stats": dict(stats),
+        "memory": {k: getattr(memory, k) for k in ("contexts", "thetas", "covariances", "returns")},
+        "learner": learner.state_dict(),
+        "rngs": {name: g.bit_generator.state for name, g in streams.items()},
+    }
+
+
+def _trial_summary(trial: int, seed: int, iteration: int, stats: dict[str, Any]
+                   ) -> dict[str, Any]:
+    """The /trials message of a finished trial."""
+    return {"trial": trial, "seed": seed, "iterations": iteration, "rollouts": stats["rollouts"],
+            **{k: stats[k] for k in ("final_mean_return", "best_mean_return",
+                                     "final_eval_return", "wall_time")}}
 
 
 def _evaluate_mean(
