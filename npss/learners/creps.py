@@ -121,10 +121,8 @@ class CREPSLearner(Learner):
 
     def state_dict(self) -> dict[str, Any]:
         """The global weighting's warm starts (the policy is refitted by every tell)."""
-        return {f"global_{k}": v for k, v in self.weighting.state_dict().items()}
+        return self.weighting.prefixed_state()
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what ``state_dict`` returned."""
-        prefix = "global_"
-        self.weighting.load_state_dict(
-            {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)})
+        self.weighting.load_prefixed_state(state)

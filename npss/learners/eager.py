@@ -580,14 +580,11 @@ class EagerLearner(Learner):
 
     def state_dict(self) -> dict[str, Any]:
         """Warm starts: the global weighting's state and the GP hyperparameters xi."""
-        state: dict[str, Any] = {f"global_{k}": v for k, v in self.weighting.state_dict().items()}
-        state["gp_xi"] = self.xi.tolist()
-        return {**state, **self.generations.state_dict()}
+        return {**self.weighting.prefixed_state(), "gp_xi": self.xi.tolist(),
+                **self.generations.state_dict()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what ``state_dict`` returned."""
-        prefix = "global_"
-        self.weighting.load_state_dict(
-            {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)})
+        self.weighting.load_prefixed_state(state)
         self.xi = np.asarray(state["gp_xi"], dtype=np.float64)
         self.generations.load_state_dict(state)

@@ -106,13 +106,9 @@ class HybridLearner(LocallyWeightedLearner):
     def state_dict(self) -> dict[str, Any]:
         """The generation marker and the global weighting's warm starts (eta, selected l_V and
         lambda_V, call counter)."""
-        state = {f"global_{key}": value for key, value in self.weighting.state_dict().items()}
-        return {**super().state_dict(), **state}
+        return {**super().state_dict(), **self.weighting.prefixed_state()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what ``state_dict`` returned."""
-        prefix = "global_"
         super().load_state_dict(state)
-        self.weighting.load_state_dict(
-            {key[len(prefix):]: value for key, value in state.items() if key.startswith(prefix)}
-        )
+        self.weighting.load_prefixed_state(state)

@@ -48,6 +48,10 @@ from npss.weighting.dual import DualSolution, solve_dual
 FEATURES = ("nystrom", "linear", "quadratic")
 
 
+#: The prefix of the global weighting's keys in a learner's checkpoint state.
+STATE_PREFIX = "global_"
+
+
 @dataclass(frozen=True)
 class GlobalWeightingConfig:
     """Hyperparameters of the global dual (docs/algorithms.md#sec-10). Every value is a default (not
@@ -360,6 +364,16 @@ class GlobalWeighting:
         """Warm-start eta, the selected l_V and lambda_V, and the call counter."""
         return {"eta": self.eta, "v_lengthscale": self.v_lengthscale,
                 "v_penalty": self.v_penalty, "iteration": float(self.iteration)}
+
+    def prefixed_state(self) -> dict[str, float]:
+        """``state_dict`` with keys ``global_<key>``, as a learner's checkpoint holds them next to
+        its own keys."""
+        return {f"{STATE_PREFIX}{k}": v for k, v in self.state_dict().items()}
+
+    def load_prefixed_state(self, state: dict[str, Any]) -> None:
+        """Restore the ``global_<key>`` entries of a learner's checkpoint state."""
+        self.load_state_dict({k.removeprefix(STATE_PREFIX): v for k, v in state.items()
+                              if k.startswith(STATE_PREFIX)})
 
     def load_state_dict(self, state: dict[str, float]) -> None:
         """Restore what ``state_dict`` returned."""
