@@ -152,15 +152,15 @@ def wall_collisions(
     floor = -np.broadcast_to(depth, shape)[index]
     # The end points are grid points: most links are decided by them alone.
     hit = np.zeros(ax.shape, dtype=bool)
-    inside = np.ones(ax.shape, dtype=bool)
-    margin = STRIP_MARGIN
+    in_strip = np.ones(ax.shape, dtype=bool)
     for k in (0, points_per_link - 1):
         x, y = ax + s[k] * vx, ay + s[k] * vy
         hit |= ((x < left) | (x > right)) & (y < 0) | (x > left) & (x < right) & (y < floor)
-        inside &= (x > left + margin) & (x < right - margin) & (y > floor + margin)
+        in_strip &= ((x > left + STRIP_MARGIN) & (x < right - STRIP_MARGIN)
+                     & (y > floor + STRIP_MARGIN))
     # Both end points inside the strip L < x < R, y > -d (convex, free of collisions) by a margin
     # far above rounding: so is every sampled point of the link, and it needs no range test.
-    todo = np.flatnonzero(~hit & ~inside)
+    todo = np.flatnonzero(~hit & ~in_strip)
     ax, ay, vx, vy = ax[todo], ay[todo], vx[todo], vy[todo]
     left, right, floor = left[todo], right[todo], floor[todo]
     y_ground = predicate_range(ay, vy, np.zeros_like(ay), False, s)
