@@ -59,6 +59,14 @@ LOCAL_FEATURES = ("linear", "squares")
 MAX_GAMMA_PER_DIM = 1e6
 
 
+def check_gamma_per_dim(value: float) -> None:
+    """The check of ``learner.gamma_per_dim`` that every entropy-controlled learner shares:
+    0 <= value <= MAX_GAMMA_PER_DIM."""
+    if not 0 <= float(value) <= MAX_GAMMA_PER_DIM:
+        raise ValueError(f"learner.gamma_per_dim must lie in [0, {MAX_GAMMA_PER_DIM:g}], got "
+                         f"{value}")
+
+
 @dataclass(frozen=True)
 class LocalFitConfig:
     """Local linear-Gaussian fit and CECER (docs/algorithms.md#sec-6.3 steps 3-7 and
@@ -173,13 +181,10 @@ class LocalFitConfig:
     the machine was idle but ~40 % slower while one other process ran (e.g. parallel trials)."""
 
     def __post_init__(self) -> None:
-        for key in ("gamma_per_dim", "ridge_scale", "jitter_scale", "psd_tolerance",
-                    "moment_weight_floor"):
+        check_gamma_per_dim(self.gamma_per_dim)
+        for key in ("ridge_scale", "jitter_scale", "psd_tolerance", "moment_weight_floor"):
             if not float(getattr(self, key)) >= 0:
                 raise ValueError(f"learner.{key} must be >= 0, got {getattr(self, key)}")
-        if not float(self.gamma_per_dim) <= MAX_GAMMA_PER_DIM:
-            raise ValueError(f"learner.gamma_per_dim must be <= {MAX_GAMMA_PER_DIM:g}, got "
-                             f"{self.gamma_per_dim}")
         for key in ("query_chunk", "query_threads", "cecer_bisection_steps"):
             if int(getattr(self, key)) < 1:
                 raise ValueError(f"learner.{key} must be >= 1, got {getattr(self, key)}")

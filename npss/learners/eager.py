@@ -56,7 +56,7 @@ from npss.fitting.gp import (
     subsample_indices,
     unpack,
 )
-from npss.fitting.local_fit import MAX_GAMMA_PER_DIM, GenerationTracker
+from npss.fitting.local_fit import GenerationTracker, check_gamma_per_dim
 from npss.learners.base import Learner, Timer
 from npss.numerics import (
     JITTER_LEVELS,
@@ -248,16 +248,14 @@ class EagerConfig(GlobalWeightingConfig):
         if self.exploration_control not in ("entropy", "none"):
             raise ValueError("learner.exploration_control must be 'entropy' or 'none', got "
                              f"{self.exploration_control!r}")
-        for key in ("gp_ftol", "gp_variance_tolerance", "gp_min_weight", "gamma_per_dim",
+        check_gamma_per_dim(self.gamma_per_dim)
+        for key in ("gp_ftol", "gp_variance_tolerance", "gp_min_weight",
                     "gp_inducing_tolerance"):
             if not float(getattr(self, key)) >= 0:
                 raise ValueError(f"learner.{key} must be >= 0, got {getattr(self, key)!r}")
         if not float(self.gp_min_weight) < 1:  # d = n p averages 1: some point stays
             raise ValueError(f"learner.gp_min_weight must be < 1 (the weights d = n p average 1),"
                              f" got {self.gp_min_weight!r}")
-        if not float(self.gamma_per_dim) <= MAX_GAMMA_PER_DIM:
-            raise ValueError(f"learner.gamma_per_dim must be <= {MAX_GAMMA_PER_DIM:g}, got "
-                             f"{self.gamma_per_dim}")
         if not float(self.shape_bandwidth) > 0:
             raise ValueError(f"learner.shape_bandwidth must be > 0, got {self.shape_bandwidth!r}")
 
