@@ -264,10 +264,12 @@ def test_sparse_gp_is_deterministic_and_follows_the_jitter_policy(rng):
     second = fit_sparse_gp(xi, x.copy(), y.copy(), w.copy(), JITTERS, 100, 1e-3)
     for a, b in zip(first.predict(queries), second.predict(queries), strict=True):
         np.testing.assert_array_equal(a, b)
-    # weight on five points only, noise 1e-3: A = I + V Lambda^-1 V^T has entries ~1e16 and
-    # loses positive definiteness to rounding; the first jitter level restores it
+    # weight on five points only, noise 1e-3: A = I + V Lambda^-1 V^T has entries ~1e26, so its
+    # rounding errors (~1e10) swamp the identity and A is indefinite in floating point whatever the
+    # BLAS; the first jitter level (1e-8 tr(A) / m, ~1e16) restores it. (At weights 1e10 the
+    # entries are ~1e16 and whether A factorises depends on the BLAS's rounding.)
     concentrated = np.full(300, 1e-6)
-    concentrated[:5] = 1e10
+    concentrated[:5] = 1e20
     tiny_noise = pack(np.ones(3), 1.0, 1e-3)
     jittered = fit_sparse_gp(tiny_noise, x, y, concentrated, JITTERS, 100)
     assert jittered.jitter == 1e-8

@@ -13,6 +13,10 @@ import pytest
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 TASKS = ("hole", "cartpole", "hole_toolbox")
 FINAL_ITERATION = {"hole": 500, "cartpole": 100, "hole_toolbox": 500}
+# Rounding differences between CPUs grow by a few ulps per iteration over the first three rows;
+# a change of the algorithm or of a default moves them by far more (docs/ablations.md shows
+# differences of 1e-3 and up).
+REPRODUCE_RTOL = 1e-10
 
 
 def _g(value: float, digits: int) -> str:
@@ -76,7 +80,10 @@ def test_report_quotes_the_speed_benchmark() -> None:
 def test_curves_reproduce_the_first_iterations(task: str, learner: str) -> None:
     """A fresh trial 0 with the default configuration (what ``npss-run learner=L task=T
     trials=1 schedule.iterations=2`` runs) repeats the first iterations of the committed study
-    in results/<task>/curves.csv number for number (timings aside)."""
+    in results/<task>/curves.csv (timings aside): number for number on the machine that ran the
+    study, and to within ``REPRODUCE_RTOL`` on another CPU, where numpy's vectorised exp/sin/cos
+    and OpenBLAS pick other kernels and the last bits of a sum differ (4e-16 relative measured
+    on an AMD EPYC against the study's Intel Xeon)."""
     from npss.cli.run import compose_run_config
     from npss.experiment.config import register_schemas
     from npss.experiment.trial import run_trial
@@ -96,7 +103,8 @@ def test_curves_reproduce_the_first_iterations(task: str, learner: str) -> None:
     for column in committed.columns:
         if column.startswith("t_") or column in ("task", "learner", "run"):
             continue
-        np.testing.assert_array_equal(
+        np.testing.assert_allclose(
             rows[column].to_numpy(dtype=float), committed[column].to_numpy(dtype=float),
+            rtol=REPRODUCE_RTOL, atol=0.0,
             err_msg=f"{task}/{learner}: {column} differs from results/{task}/curves.csv; "
                     "rerun the study (results/README.md) if the change is intended")
