@@ -85,7 +85,11 @@ def test_large_offset_keeps_the_local_covariance() -> None:
         root = np.sqrt(p)[:, None]
         fit = np.linalg.lstsq(root * inputs, root * (targets - 1e6), rcond=None)[0]
         residuals = (targets - 1e6) - inputs @ fit
-        np.testing.assert_allclose(cov[j], np.cov(residuals.T, aweights=p, ddof=0), rtol=1e-6)
+        reference = np.cov(residuals.T, aweights=p, ddof=0)
+        # relative to the matrix's scale: an off-diagonal entry 1000x below the diagonal carries
+        # that much less relative precision, and its last digits depend on the CPU's BLAS kernel
+        np.testing.assert_allclose(cov[j], reference, rtol=1e-6,
+                                   atol=1e-6 * np.abs(reference).max())
 
 
 def test_failing_psd_check_recomputes_exactly() -> None:
