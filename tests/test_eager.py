@@ -278,6 +278,39 @@ def test_resume_from_state_dict_is_bit_identical(rng):
     np.testing.assert_array_equal(a.covariances, b.covariances)
 
 
+@pytest.mark.parametrize("prior", ["linear", "squares"])
+def test_prior_mean_is_the_weighted_least_squares_fit(rng, prior):
+    """gp_prior_mean=linear / squares: the policy's prior mean is the p-weighted least-squares fit
+    of theta on [1, c~] / [1, c~, c~^2] with the fit's ridge of 1e-6 on the slopes (numpy's lstsq
+    on sqrt(p)-scaled rows and sqrt(ridge) rows), and with squares it reproduces a theta that is
+    quadratic in the context, where the linear fit cannot."""
+    task, learner, samples = make(rng, gp_prior_mean=prior)
+    x, _, _ = standardise_contexts(samples.contexts)
+    quadratic = 0.3 + x @ np.array([[1.0, -2.0, 0.5, 0.0], [0.5, 1.0, 0.0, -1.0]]) \
+        + x**2 @ np.array([[2.0, 0.0, -1.0, 0.5], [0.0, 1.5, 0.5, 0.0]])
+    samples = Samples(samples.contexts, quadratic, samples.covariances, samples.returns)
+    learner.tell(samples)
+    policy = learner.policy
+    p, _ = GlobalWeighting(learner.config, task.context_low, task.context_high)(
+        samples.contexts, samples.returns)
+    columns = [np.ones((120, 1)), x] + ([x**2] if prior == "squares" else [])
+    design = np.concatenate(columns, axis=1)
+    root = np.sqrt(p)[:, None]
+    k = design.shape[1]
+    ridge_rows = np.sqrt(1e-6) * np.eye(k)[1:]  # the slopes only
+    beta = np.linalg.lstsq(np.concatenate([root * design, ridge_rows]),
+                           np.concatenate([root * quadratic, np.zeros((k - 1, 4))]),
+                           rcond=None)[0]
+    queries = rng.normal(size=(15, 2))
+    expected = np.concatenate([np.ones((15, 1)), queries]
+                              + ([queries**2] if prior == "squares" else []), axis=1) @ beta
+    np.testing.assert_allclose(policy.prior_mean(queries), expected, rtol=1e-9, atol=1e-9)
+    exact = 0.3 + queries @ np.array([[1.0, -2.0, 0.5, 0.0], [0.5, 1.0, 0.0, -1.0]]) \
+        + queries**2 @ np.array([[2.0, 0.0, -1.0, 0.5], [0.0, 1.5, 0.5, 0.0]])
+    error = np.max(np.abs(policy.prior_mean(queries) - exact))
+    assert (error < 1e-4) if prior == "squares" else (error > 0.1)
+
+
 def test_config_validation_names_the_key():
     with pytest.raises(ValueError, match="learner.gp_noise_std_start"):
         EagerConfig(gp_noise_std_start=5.0)
@@ -289,6 +322,8 @@ def test_config_validation_names_the_key():
         EagerConfig(shape_bandwidth=0.0)
     with pytest.raises(ValueError, match="'diagonal', 'full', 'posterior', 'local'"):
         EagerConfig(exploration_shape="wide")
+    with pytest.raises(ValueError, match="'constant', 'linear' or 'squares'"):
+        EagerConfig(gp_prior_mean="cubic")
     assert EagerLearner.Config is EagerConfig
 
 

@@ -7,8 +7,8 @@
 docs/algorithms.md#sec-5.10. ``tell`` runs the weighting step
 (``npss.weighting.global_weighting``, NP-REPS with whitened Nystrom features) and the fitting step:
 mean-1 weights d = n p, the prior mean m(c) (``gp_prior_mean``: by default a weighted linear fit
-of theta on the context, or the weighted mean theta_p) and the weighted std s of theta - m(c) per
-dimension, Y = (Theta - m(C)) / s,
+of theta on the context, or on the context and its squares, or the weighted mean theta_p) and
+the weighted std s of theta - m(c) per dimension, Y = (Theta - m(C)) / s,
 ML-II of the GP hyperparameters on a deterministic weight-stratified subsample (warm-started,
 capped), then the policy GP on all kept points: with ``gp_method`` = "sparse" (default) the DTC
 GP on at most ``gp_inducing_points`` greedily chosen inducing contexts, O(n m^2)
@@ -56,7 +56,7 @@ from npss.fitting.gp import (
     subsample_indices,
     unpack,
 )
-from npss.fitting.local_fit import GenerationTracker, check_gamma_per_dim
+from npss.fitting.local_fit import GenerationTracker, check_gamma_per_dim, regression_features
 from npss.learners.base import Learner, Timer
 from npss.numerics import (
     JITTER_LEVELS,
@@ -195,7 +195,13 @@ class EagerConfig(GlobalWeightingConfig):
     position; with the linear prior the held-out distance on the hole task was 0.626 m at iteration
     140 against 0.819 m at 150 (1 trial each), and the cart-pole final exploratory return 500.0 (2
     trials). On the quadratic task (a sinusoidal optimum) it was a little slower (held-out return
-    -1.47 against -0.81 after 15 iterations, 1 seed)."""
+    -1.47 against -0.81 after 15 iterations, 1 seed). "squares": the same fit on the standardised
+    context and the square of each coordinate (the local fit's ``local_features`` = "squares"),
+    so that the prior mean bends with the hole's geometry; measured (docs/ablations.md#sec-15, 2
+    trials x 500 iterations): held-out distance 0.125 / 0.187 m against 0.235 / 0.399 m on hole
+    and 0.370 / 0.377 m against 0.487 / 0.522 m on hole_toolbox, held-out return -6.6 against
+    -9.2 (hole) and -6.5e4 against -1.1e5 (hole_toolbox), cart-pole 499.9 (5 trials). Not yet the
+    default: the committed studies in results/ ran with "linear"."""
     gamma_per_dim: float = 0.01
     """Entropy drop per iteration of the controlled exploration, gamma = gamma_per_dim * D nats
     (0.3 for the 30-D hole task). Default (not from the paper), measured (docs/ablations.md,
@@ -239,8 +245,8 @@ class EagerConfig(GlobalWeightingConfig):
         if self.gp_method not in ("sparse", "exact"):
             raise ValueError("learner.gp_method must be 'sparse' or 'exact', got "
                              f"{self.gp_method!r}")
-        if self.gp_prior_mean not in ("constant", "linear"):
-            raise ValueError("learner.gp_prior_mean must be 'constant' or 'linear', got "
+        if self.gp_prior_mean not in ("constant", "linear", "squares"):
+            raise ValueError("learner.gp_prior_mean must be 'constant', 'linear' or 'squares', got "
                              f"{self.gp_prior_mean!r}")
         if self.exploration_shape not in EXPLORATION_SHAPES:
             raise ValueError(f"learner.exploration_shape must be one of {EXPLORATION_SHAPES}, "
@@ -272,8 +278,12 @@ class EagerPolicy:
     exploration_scale: float = 1.0
     """kappa, the factor of the predictive covariance (1 without exploration control)."""
     slopes: Array | None = None
-    """(d_c, D) slopes of the weighted linear prior mean on standardised contexts (None: the
-    constant prior mean theta_p)."""
+    """(k, D) slopes of the weighted linear prior mean on the regression features of the
+    standardised contexts (k = d_c for "linear", 2 d_c for "squares"; None: the constant prior
+    mean theta_p)."""
+    prior_features: str = "linear"
+    """The regression features of the prior mean (``npss.fitting.local_fit.regression_features``):
+    "linear" or "squares"."""
     shape: Array | None = None
     """(D, D) lower Cholesky factor of the correlation matrix R of ``exploration_shape`` "full"
     or "posterior" (None: R = I, the diagonal shape, or R(c) of ``local_shape``)."""
@@ -296,13 +306,15 @@ class EagerPolicy:
         if self.slopes is None:
             return np.broadcast_to(self.theta_mean, (standard_contexts.shape[0],
                                                      self.theta_mean.shape[0]))
-        return self.theta_mean + standard_contexts @ self.slopes
+        return self.theta_mean + regression_features(
+            standard_contexts, self.prior_features) @ self.slopes
 
 
 def weighted_linear_fit(contexts: Array, thetas: Array, p: Array,
                         ridge: float = 1e-6) -> tuple[Array, Array]:
-    """Weighted least squares theta ~ b + A^T c~ on standardised contexts (n, d_c) with weights p
-    (sum 1) and a tiny ridge on the slopes: (intercept b (D,), slopes A (d_c, D))."""
+    """Weighted least squares theta ~ b + A^T x on regression features x (n, k) of the
+    standardised contexts (``regression_features``) with weights p (sum 1) and a tiny ridge on
+    the slopes: (intercept b (D,), slopes A (k, D))."""
     design = np.concatenate([np.ones((contexts.shape[0], 1)), contexts], axis=1)
     gram = design.T @ (p[:, None] * design)
     gram[1:, 1:] += ridge * np.eye(contexts.shape[1])
@@ -457,9 +469,11 @@ class EagerLearner(Learner):
         keep = weights > cfg.gp_min_weight
         contexts, mean_c, std_c = standardise_contexts(samples.contexts)
         slopes = None
-        if cfg.gp_prior_mean == "linear":
-            intercept, slopes = weighted_linear_fit(contexts, samples.thetas, p)
-            residuals = samples.thetas - intercept - contexts @ slopes
+        prior_features = "squares" if cfg.gp_prior_mean == "squares" else "linear"
+        if cfg.gp_prior_mean != "constant":
+            features = regression_features(contexts, prior_features)
+            intercept, slopes = weighted_linear_fit(features, samples.thetas, p)
+            residuals = samples.thetas - intercept - features @ slopes
             _, theta_scale, floored = weighted_standardisation(residuals, p)
             theta_mean = intercept
         else:
@@ -484,7 +498,8 @@ class EagerLearner(Learner):
             shape, local = self._shape(residuals / theta_scale, p, keep, inputs,
                                        targets - gp.training_mean)
             self.policy = EagerPolicy(gp, mean_c, std_c, theta_mean, theta_scale,
-                                      slopes=slopes, shape=shape, local_shape=local)
+                                      slopes=slopes, prior_features=prior_features,
+                                      shape=shape, local_shape=local)
         control = self._control(samples, newest, theta_scale) if gp is not None else {}
         in_use = self.policy.gp.jitter if self.policy is not None else 0.0
         sparse = self.policy.gp if self.policy is not None and isinstance(
