@@ -197,11 +197,11 @@ class EagerConfig(GlobalWeightingConfig):
     trials). On the quadratic task (a sinusoidal optimum) it was a little slower (held-out return
     -1.47 against -0.81 after 15 iterations, 1 seed). "squares": the same fit on the standardised
     context and the square of each coordinate (the local fit's ``local_features`` = "squares"),
-    so that the prior mean bends with the hole's geometry; measured (docs/ablations.md#sec-15, 2
-    trials x 500 iterations): held-out distance 0.125 / 0.187 m against 0.235 / 0.399 m on hole
-    and 0.370 / 0.377 m against 0.487 / 0.522 m on hole_toolbox, held-out return -6.6 against
-    -9.2 (hole) and -6.5e4 against -1.1e5 (hole_toolbox), cart-pole 499.9 (5 trials). Not yet the
-    default: the committed studies in results/ ran with "linear"."""
+    so that the prior mean bends with the hole's geometry; measured (docs/ablations.md#sec-15, 5
+    trials x 500 iterations): held-out distance 0.241 m against 0.312 m on hole and 0.458 m
+    against 0.523 m on hole_toolbox, held-out return -10.7 against -10.4 (hole) and -7.3e4
+    against -1.17e5 (hole_toolbox), cart-pole 499.9. Not yet the default: the committed studies
+    in results/ ran with "linear"."""
     gamma_per_dim: float = 0.01
     """Entropy drop per iteration of the controlled exploration, gamma = gamma_per_dim * D nats
     (0.3 for the 30-D hole task). Default (not from the paper), measured (docs/ablations.md,
