@@ -5,7 +5,8 @@ theta = 0, lies on the edge of the cliff, as the hole floor's centre lies on the
 boundary. Each iteration draws ``N`` samples, weights them as REPS does (standardised returns,
 w proportional to exp(R / eta), eta from KL(w || uniform) = epsilon by root finding), and fits
 the weighted mean and std; the std falls by at most ``gamma`` nats per iteration (the entropy
-bound, which binds in the learners on hole reaching). Variant ``smooth``: each sample's return is
+bound, which binds in the learners on hole reaching); epsilon may fall geometrically over the run
+to ``epsilon_end``. Variant ``smooth``: each sample's return is
 replaced by its expected return under the exploration around it, N(theta_i, s^2), estimated by
 kernel regression on the batch (a risk-aware return: it sees that a sample next to the cliff has
 colliding neighbours).
@@ -51,8 +52,11 @@ def smoothed(thetas: np.ndarray, returns: np.ndarray, std: float) -> np.ndarray:
     return kernel @ returns / kernel.sum(axis=1)
 
 
-def run(epsilon: float, gamma: float, smooth: bool, seed: int) -> np.ndarray:
-    """(ITERATIONS, 3): the mean, the std and the colliding share of each iteration's samples."""
+def run(epsilon: float, gamma: float, smooth: bool, seed: int,
+        epsilon_end: float | None = None) -> np.ndarray:
+    """(ITERATIONS, 3): the mean, the std and the colliding share of each iteration's samples;
+    epsilon falls geometrically from ``epsilon`` to ``epsilon_end`` (None: constant)."""
+    end = epsilon if epsilon_end is None else epsilon_end
     rng = np.random.default_rng(seed)
     mean, std = START_MEAN, START_STD
     history = np.empty((ITERATIONS, 3))
@@ -62,27 +66,30 @@ def run(epsilon: float, gamma: float, smooth: bool, seed: int) -> np.ndarray:
         history[iteration] = mean, std, np.mean(thetas < 0)
         if smooth:
             returns = smoothed(thetas, returns, std)
-        weights = reps_weights(returns, epsilon)
+        weights = reps_weights(returns, epsilon * (end / epsilon) ** (iteration / (ITERATIONS - 1)))
         mean = float(weights @ thetas)
         std = max(float(np.sqrt(weights @ (thetas - mean) ** 2)), std * np.exp(-gamma))
     return history
 
 
 def main() -> None:
-    variants = [(0.5, gamma, smooth) for gamma in (0.003, 0.01, 0.04) for smooth in (False, True)]
-    variants += [(0.2, 0.003, False), (2.0, 0.003, False)]
-    print("epsilon gamma smooth seed | m/s, collided at " + ", ".join(map(str, REPORT_AT))
-          + " | first iteration with m < 0.01")
-    for epsilon, gamma, smooth in variants:
+    variants = [(0.5, None, gamma, smooth) for gamma in (0.003, 0.01, 0.04)
+                for smooth in (False, True)]
+    variants += [(0.2, None, 0.003, False), (2.0, None, 0.003, False),
+                 (0.5, 0.05, 0.003, False), (0.5, 0.05, 0.01, False)]
+    print("epsilon (-> end) gamma smooth seed | m/s, collided at "
+          + ", ".join(map(str, REPORT_AT)) + " | first iteration with m < 0.01")
+    for epsilon, end, gamma, smooth in variants:
         for seed in (0, 1):
-            history = run(epsilon, gamma, smooth, seed)
+            history = run(epsilon, gamma, smooth, seed, end)
             cells = []
             for i in REPORT_AT:
                 collided = history[max(i - 10, 0):i + 1, 2].mean()
                 cells.append(f"{history[i, 0] / history[i, 1]:5.2f} {collided:5.3f}")
             reached = np.flatnonzero(np.abs(history[:, 0]) < 0.01)
             first = str(reached[0]) if reached.size else "-"
-            print(f"{epsilon:7.1f} {gamma:5.3f} {str(smooth):6s} {seed:4d} | "
+            label = f"{epsilon:.1f}" + (f" -> {end:.2f}" if end is not None else "")
+            print(f"{label:>15s} {gamma:5.3f} {str(smooth):6s} {seed:4d} | "
                   + " | ".join(cells) + f" | {first}")
 
 
