@@ -278,6 +278,12 @@ def test_resume_from_state_dict_is_bit_identical(rng):
     np.testing.assert_array_equal(a.covariances, b.covariances)
 
 
+def quadratic_theta(x):
+    """A theta (m, 4) quadratic in the standardised context x (m, 2)."""
+    return 0.3 + x @ np.array([[1.0, -2.0, 0.5, 0.0], [0.5, 1.0, 0.0, -1.0]]) \
+        + x**2 @ np.array([[2.0, 0.0, -1.0, 0.5], [0.0, 1.5, 0.5, 0.0]])
+
+
 @pytest.mark.parametrize("prior", ["linear", "squares"])
 def test_prior_mean_is_the_weighted_least_squares_fit(rng, prior):
     """gp_prior_mean=linear / squares: the policy's prior mean is the p-weighted least-squares fit
@@ -286,8 +292,7 @@ def test_prior_mean_is_the_weighted_least_squares_fit(rng, prior):
     quadratic in the context, where the linear fit cannot."""
     task, learner, samples = make(rng, gp_prior_mean=prior)
     x, _, _ = standardise_contexts(samples.contexts)
-    quadratic = 0.3 + x @ np.array([[1.0, -2.0, 0.5, 0.0], [0.5, 1.0, 0.0, -1.0]]) \
-        + x**2 @ np.array([[2.0, 0.0, -1.0, 0.5], [0.0, 1.5, 0.5, 0.0]])
+    quadratic = quadratic_theta(x)
     samples = Samples(samples.contexts, quadratic, samples.covariances, samples.returns)
     learner.tell(samples)
     policy = learner.policy
@@ -305,9 +310,7 @@ def test_prior_mean_is_the_weighted_least_squares_fit(rng, prior):
     expected = np.concatenate([np.ones((15, 1)), queries]
                               + ([queries**2] if prior == "squares" else []), axis=1) @ beta
     np.testing.assert_allclose(policy.prior_mean(queries), expected, rtol=1e-9, atol=1e-9)
-    exact = 0.3 + queries @ np.array([[1.0, -2.0, 0.5, 0.0], [0.5, 1.0, 0.0, -1.0]]) \
-        + queries**2 @ np.array([[2.0, 0.0, -1.0, 0.5], [0.0, 1.5, 0.5, 0.0]])
-    error = np.max(np.abs(policy.prior_mean(queries) - exact))
+    error = np.max(np.abs(policy.prior_mean(queries) - quadratic_theta(queries)))
     assert (error < 1e-4) if prior == "squares" else (error > 0.1)
 
 

@@ -310,14 +310,14 @@ class EagerPolicy:
             standard_contexts, self.prior_features) @ self.slopes
 
 
-def weighted_linear_fit(contexts: Array, thetas: Array, p: Array,
+def weighted_linear_fit(features: Array, thetas: Array, p: Array,
                         ridge: float = 1e-6) -> tuple[Array, Array]:
     """Weighted least squares theta ~ b + A^T x on regression features x (n, k) of the
     standardised contexts (``regression_features``) with weights p (sum 1) and a tiny ridge on
     the slopes: (intercept b (D,), slopes A (k, D))."""
-    design = np.concatenate([np.ones((contexts.shape[0], 1)), contexts], axis=1)
+    design = np.concatenate([np.ones((features.shape[0], 1)), features], axis=1)
     gram = design.T @ (p[:, None] * design)
-    gram[1:, 1:] += ridge * np.eye(contexts.shape[1])
+    gram[1:, 1:] += ridge * np.eye(features.shape[1])
     beta = np.linalg.solve(gram, design.T @ (p[:, None] * thetas))
     return beta[0], beta[1:]
 
