@@ -10,7 +10,12 @@ from scipy.special import logsumexp
 from npss.kernels import strided_landmarks
 from npss.preprocessing import box_normalise, linear_features, standardise_returns
 from npss.weighting.dual import solve_dual
-from npss.weighting.global_weighting import GlobalWeighting, GlobalWeightingConfig, heldout_dual
+from npss.weighting.global_weighting import (
+    GlobalWeighting,
+    GlobalWeightingConfig,
+    heldout_dual,
+    scheduled_epsilon,
+)
 
 LOW, HIGH = np.array([0.0, -1.0, 2.0]), np.array([1.0, 1.0, 5.0])
 
@@ -141,6 +146,35 @@ def test_state_dict_resumes_bit_identically(rng):
         assert d1 == d2
 
 
+def test_scheduled_epsilon_falls_geometrically_then_stays():
+    steps = np.arange(12)
+    eps = np.array([scheduled_epsilon(0.5, 0.05, 10, int(t)) for t in steps])
+    np.testing.assert_allclose(eps[:11], 0.5 * 0.1 ** (steps[:11] / 10), rtol=1e-15)
+    assert eps[0] == 0.5 and eps[10] == pytest.approx(0.05) and eps[11] == eps[10]
+    assert np.all(np.diff(eps[:11]) < 0)
+    assert [scheduled_epsilon(0.5, 0.0, 10, t) for t in (0, 5, 50)] == [0.5] * 3
+
+
+def test_each_weighting_step_meets_its_scheduled_bound(rng):
+    contexts, returns = memory(rng)
+    config = GlobalWeightingConfig(features="linear", epsilon=0.8, epsilon_final=0.1,
+                                   epsilon_decay_iterations=3, dual_gtol=1e-10, dual_ftol=0.0)
+    weighting = GlobalWeighting(config, LOW, HIGH)
+    standard, _ = standardise_returns(returns)
+    phi = linear_features(box_normalise(contexts, LOW, HIGH))
+    for step in range(5):
+        p, diagnostics = weighting(contexts, returns)
+        epsilon = scheduled_epsilon(0.8, 0.1, 3, step)
+        assert diagnostics["epsilon"] == epsilon
+        assert diagnostics["kl"] == pytest.approx(epsilon, abs=1e-6)
+        direct = solve_dual(standard, phi, epsilon, gtol=1e-10, ftol=0.0)
+        np.testing.assert_allclose(p, direct.weights, rtol=1e-6, atol=1e-12)
+    assert diagnostics["epsilon"] == pytest.approx(0.1)
+    resumed = GlobalWeighting(config, LOW, HIGH)
+    resumed.load_state_dict(weighting.state_dict())
+    assert resumed(contexts, returns)[1]["epsilon"] == weighting(contexts, returns)[1]["epsilon"]
+
+
 def test_degenerate_returns_give_uniform_weights(rng):
     contexts, _ = memory(rng, n=50)
     for returns in (np.full(50, 3.0), np.full(50, -2e9)):
@@ -166,6 +200,8 @@ def test_duplicated_contexts_and_huge_returns_stay_finite(rng):
     ({"v_penalty_grid": ()}, "learner.v_penalty_grid"),
     ({"eta_bounds": (1.0, 0.5)}, "learner.eta_bounds"),
     ({"nystrom_size": 2.5}, "learner.nystrom_size"),
+    ({"epsilon_final": -0.1}, "learner.epsilon_final"),
+    ({"epsilon_decay_iterations": 0}, "learner.epsilon_decay_iterations"),
 ])
 def test_config_validation_names_the_key(change, key):
     with pytest.raises(ValueError, match=key):

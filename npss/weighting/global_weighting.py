@@ -59,7 +59,17 @@ class GlobalWeightingConfig:
     ``self._validate_global_weighting()``."""
 
     epsilon: float = 0.5
-    """KL bound of the global dual; default 0.5 (docs/algorithms.md#sec-5.5; sweep 0.25, 0.5, 1)."""
+    """KL bound of the global dual; default 0.5 (docs/algorithms.md#sec-5.5; sweep 0.25, 0.5, 1).
+    With ``epsilon_final`` > 0 it is the bound of the first weighting step only."""
+    epsilon_final: float = 0.0
+    """The KL bound after ``epsilon_decay_iterations`` weighting steps: the bound falls
+    geometrically from ``epsilon`` to it and then stays (``scheduled_epsilon``); 0 keeps
+    ``epsilon`` constant, as in the paper. Default (not from the paper): 0. A falling bound
+    makes the weights less greedy as the search narrows, which widens the margin between the
+    mean and the collision boundary in units of the exploration (docs/ablations.md#sec-16)."""
+    epsilon_decay_iterations: int = 500
+    """The weighting steps over which the bound falls from ``epsilon`` to ``epsilon_final``;
+    default 500, the length of the paper's hole schedules."""
     features: str = "nystrom"
     """Context features: "nystrom" (NP-REPS kernel baseline), "linear" or "quadratic" (C-REPS)."""
     nystrom_size: int = 500
@@ -162,13 +172,16 @@ class GlobalWeightingConfig:
                     "kl_tolerance"):
             if not float(getattr(self, key)) > 0:
                 raise bad(key, "> 0")
+        if not 0.0 <= float(self.epsilon_final) < np.inf:
+            raise bad("epsilon_final", ">= 0 and finite (0: a constant epsilon)")
         for key in ("v_penalty", "feature_penalty", "cv_race_margin", "nystrom_jitter",
                     "nystrom_eigen_cut", "dual_ftol", "ess_factor"):
             if not float(getattr(self, key)) >= 0:
                 raise bad(key, ">= 0")
         for key, low in (("nystrom_size", 1), ("cv_every", 0), ("cv_folds", 2), ("cv_subsample", 0),
                          ("cv_maxiter", 1), ("cv_nystrom_size", 1), ("cv_race_folds", 1),
-                         ("dual_maxiter", 1), ("dual_threads", 1)):
+                         ("dual_maxiter", 1), ("dual_threads", 1),
+                         ("epsilon_decay_iterations", 1)):
             value = getattr(self, key)
             if not (isinstance(value, int | np.integer) and value >= low):
                 raise bad(key, f"an integer >= {low}")
@@ -181,6 +194,15 @@ class GlobalWeightingConfig:
         low, high = (float(x) for x in self.eta_bounds)
         if not 0 < low < high:
             raise bad("eta_bounds", "[low, high] with 0 < low < high")
+
+
+def scheduled_epsilon(epsilon: float, final: float, iterations: int, step: int) -> float:
+    """The KL bound of weighting step ``step`` (0 for the first): ``epsilon`` (final / epsilon)
+    ** min(step / iterations, 1), a geometric fall from ``epsilon`` to ``final`` over
+    ``iterations`` steps; ``epsilon`` at every step when ``final`` is 0."""
+    if final <= 0:
+        return float(epsilon)
+    return float(epsilon * (final / epsilon) ** min(step / iterations, 1.0))
 
 
 def heldout_dual(solution: DualSolution, returns: Array, features: Array, epsilon: float) -> float:
@@ -201,7 +223,7 @@ class GlobalWeighting:
 
     diagnostic_keys: ClassVar[tuple[str, ...]] = (
         "eta", "kl", "ess", "dual_iters", "dual_converged", "kl_ok", "eta_at_bound", "ess_ok",
-        "feature_rank", "v_lengthscale", "v_penalty", "cv_ran", "cv_score",
+        "feature_rank", "v_lengthscale", "v_penalty", "cv_ran", "cv_score", "epsilon",
         "degenerate_returns", "uniform_fallback",
     )
 
@@ -220,6 +242,8 @@ class GlobalWeighting:
         self.v_lengthscale = float(config.v_lengthscale)
         self.v_penalty = float(config.v_penalty)
         self.iteration = 0
+        self.epsilon = float(config.epsilon)
+        """The KL bound of the current weighting step (``scheduled_epsilon``)."""
 
     # -- features -------------------------------------------------------------------------------
     def features(
@@ -252,7 +276,7 @@ class GlobalWeighting:
         scale = np.where(scale > 0, scale, 1.0)
         with blas_threads(cfg.dual_threads):
             sol = solve_dual(
-                returns, features / scale, cfg.epsilon, penalty=penalty / scale**2, eta0=eta0,
+                returns, features / scale, self.epsilon, penalty=penalty / scale**2, eta0=eta0,
                 v0=None if v0 is None else v0 * scale, eta_bounds=tuple(cfg.eta_bounds),
                 maxiter=cfg.dual_maxiter if maxiter is None else int(maxiter),
                 gtol=cfg.dual_gtol if gtol is None else float(gtol), ftol=cfg.dual_ftol,
@@ -293,7 +317,7 @@ class GlobalWeighting:
                                      gtol=cfg.cv_gtol, maxiter=cfg.cv_maxiter)
                     eta, v = sol.eta, sol.v
                     starts[i, j] = (eta, v)
-                    scores[i, j] += heldout_dual(sol, returns[held], phi[held], cfg.epsilon)
+                    scores[i, j] += heldout_dual(sol, returns[held], phi[held], self.epsilon)
             scores[~np.isfinite(scores)] = np.inf
             if cfg.cv_race_margin > 0 and fold + 1 >= cfg.cv_race_folds:
                 mean = scores / (fold + 1)
@@ -325,6 +349,8 @@ class GlobalWeighting:
         if not (np.all(np.isfinite(contexts)) and np.all(np.isfinite(returns))):
             raise ValueError("GlobalWeighting: contexts and returns must be finite")
         standard, degenerate = standardise_returns(returns, cfg.return_transform)
+        self.epsilon = scheduled_epsilon(cfg.epsilon, cfg.epsilon_final,
+                                         cfg.epsilon_decay_iterations, self.iteration)
         nystrom_features = cfg.features == "nystrom"
         run_cv = (nystrom_features and not degenerate and cfg.cv_every > 0
                   and self.iteration % cfg.cv_every == 0 and n >= 2 * cfg.cv_folds)
@@ -338,7 +364,7 @@ class GlobalWeighting:
         penalty = self.v_penalty if nystrom_features else float(cfg.feature_penalty)
         diagnostics.update(
             v_lengthscale=self.v_lengthscale if nystrom_features else 0.0,
-            v_penalty=penalty, eta=self.eta, ess=float(n),
+            v_penalty=penalty, eta=self.eta, ess=float(n), epsilon=self.epsilon,
             degenerate_returns=float(degenerate), ess_ok=1.0,
         )
         uniform = np.full(n, 1.0 / n)
