@@ -185,23 +185,34 @@ class EagerConfig(GlobalWeightingConfig):
     """h of ``exploration_shape`` "local", in standardised context units (a uniform context spans
     about 3.5). Default (not from the paper), docs/ablations.md#sec-11: 0.25 against 0.5, held-out
     distance 0.249 / 0.152 m against 0.219 / 0.371 m (2 trials x 500 iterations, hole)."""
-    gp_prior_mean: str = "linear"
-    """The GP's prior mean: "constant", the weighted mean theta_p (docs/algorithms.md#sec-5.6), or
+    gp_prior_mean: str = "squares"
+    """The GP's prior mean: "constant", the weighted mean theta_p (docs/algorithms.md#sec-5.6),
     "linear", a weighted least-squares fit theta ~ b + A^T c~ on which the GP models the residuals
     (and s_j is the weighted std of those residuals, so the exploration shape no longer carries the
-    context dependence of theta). Default (not from the paper), measured (docs/ablations.md): the
-    GP's lengthscales sit at their lower bound (1 standardised unit, ~0.58 m of hole position) and
-    pull the mean towards a constant, while the optimal parameters change strongly with the hole
-    position; with the linear prior the held-out distance on the hole task was 0.626 m at iteration
-    140 against 0.819 m at 150 (1 trial each), and the cart-pole final exploratory return 500.0 (2
-    trials). On the quadratic task (a sinusoidal optimum) it was a little slower (held-out return
-    -1.47 against -0.81 after 15 iterations, 1 seed). "squares": the same fit on the standardised
-    context and the square of each coordinate (the local fit's ``local_features`` = "squares"),
-    so that the prior mean bends with the hole's geometry; measured (docs/ablations.md#sec-15, 5
-    trials x 500 iterations): held-out distance 0.241 m against 0.312 m on hole and 0.458 m
-    against 0.523 m on hole_toolbox, held-out return -10.7 against -10.4 (hole) and -7.3e4
-    against -1.17e5 (hole_toolbox), cart-pole 499.9. Not yet the default: the committed studies
-    in results/ ran with "linear"."""
+    context dependence of theta), or "squares", the same fit on the standardised context and the
+    square of each coordinate (the local fit's ``local_features`` = "squares"), so that the prior
+    mean bends with the hole's geometry. Default (not from the paper), measured
+    (docs/ablations.md): the GP's lengthscales sit at their lower bound (1 standardised unit,
+    ~0.58 m of hole position) and pull the mean towards its prior, while the optimal parameters
+    change strongly with the hole position. "linear" against "constant": held-out distance on the
+    hole task 0.626 m at iteration 140 against 0.819 m at 150 (1 trial each), cart-pole 500.0 (2
+    trials); on the quadratic task (a sinusoidal optimum) a little slower (held-out return -1.47
+    against -0.81 after 15 iterations, 1 seed). "squares" against "linear"
+    (docs/ablations.md#sec-15, 5 trials x 500 iterations): held-out distance 0.241 m against
+    0.312 m on hole and 0.458 m against 0.523 m on hole_toolbox, held-out return -10.7 against
+    -10.4 (hole) and -7.3e4 against -1.17e5 (hole_toolbox), cart-pole 499.9; the default together
+    with ``epsilon_final`` 0.05 (the measured pair, see there)."""
+    epsilon_final: float = 0.05
+    """As ``GlobalWeightingConfig.epsilon_final`` (0: a constant bound): the global dual's KL
+    bound falls from ``epsilon`` (0.5) to 0.05 over ``epsilon_decay_iterations`` (500). Default
+    (not from the paper), with ``gp_prior_mean`` = "squares", measured (docs/ablations.md#sec-16,
+    hole, trials 0-3 x 500 iterations, against the linear prior mean at a constant 0.5): the
+    exploratory collision rate 0.029 against 0.179 and the exploratory return -3.1 against -18.2
+    (it now rises above its start, -8.2), held-out collisions 0-1 % against 4-14 % and the
+    held-out return -0.5 against -10.2, at a held-out distance 21 % longer (0.399 m against
+    0.330 m); hole_toolbox (trial 0) 0.023 against 0.172 exploratory collisions, held-out return
+    -6.2e4 against -1.2e5 at 0.607 m against 0.487 m; cart-pole 499.8 (5 trials) against
+    500.0."""
     gamma_per_dim: float = 0.01
     """Entropy drop per iteration of the controlled exploration, gamma = gamma_per_dim * D nats
     (0.3 for the 30-D hole task). Default (not from the paper), measured (docs/ablations.md,

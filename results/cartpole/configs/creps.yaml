@@ -28,6 +28,8 @@ task_options:
   - 1.0
 learner_options:
   epsilon: 0.5
+  epsilon_final: 0.0
+  epsilon_decay_iterations: 500
   features: quadratic
   nystrom_size: 500
   nystrom_jitter: 1.0e-08

@@ -46,6 +46,8 @@ task_options:
   chunk_episodes: 128
 learner_options:
   epsilon: 0.5
+  epsilon_final: 0.0
+  epsilon_decay_iterations: 500
   features: nystrom
   nystrom_size: 500
   nystrom_jitter: 1.0e-08
@@ -81,8 +83,10 @@ learner_options:
   return_transform: none
   dual_threads: 1
   gamma_per_dim: 0.02
+  local_features: linear
   ridge_scale: 0.0001
-  query_chunk: 600
+  query_chunk: 300
+  query_threads: 1
   jitter_scale: 1.0e-10
   psd_tolerance: 1.0e-10
   cecer_bisection_steps: 50

@@ -54,6 +54,8 @@ task_options:
   chunk_episodes: 600
 learner_options:
   epsilon: 0.5
+  epsilon_final: 0.05
+  epsilon_decay_iterations: 500
   features: nystrom
   nystrom_size: 500
   nystrom_jitter: 1.0e-08
@@ -115,7 +117,8 @@ learner_options:
   gp_variance_tolerance: 0.001
   exploration_control: entropy
   exploration_shape: posterior
-  gp_prior_mean: linear
+  shape_bandwidth: 0.25
+  gp_prior_mean: squares
   gamma_per_dim: 0.01
   gp_threads: 1
   gp_solve_threads: 2
