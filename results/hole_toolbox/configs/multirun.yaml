@@ -147,7 +147,7 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/main
+    cwd: .  # the project root (absolute path left out)
     config_sources:
     - path: hydra.conf
       schema: pkg
