@@ -6,10 +6,10 @@ boundary. Each iteration draws ``N`` samples, weights them as REPS does (standar
 w proportional to exp(R / eta), eta from KL(w || uniform) = epsilon by root finding), and fits
 the weighted mean and std; the std falls by at most ``gamma`` nats per iteration (the entropy
 bound, which binds in the learners on hole reaching); epsilon may fall geometrically over the run
-to ``epsilon_end``. Variant ``smooth``: each sample's return is
-replaced by its expected return under the exploration around it, N(theta_i, s^2), estimated by
-kernel regression on the batch (a risk-aware return: it sees that a sample next to the cliff has
-colliding neighbours).
+to ``epsilon_end`` (the global dual's ``learner.epsilon_final`` schedule, ``scheduled_epsilon``).
+Variant ``smooth``: each sample's return is replaced by its expected return under the exploration
+around it, N(theta_i, s^2), estimated by kernel regression on the batch (a risk-aware return: it
+sees that a sample next to the cliff has colliding neighbours).
 
 Printed per variant and seed: the mean's margin in units of the exploration (m / s) and the
 share of colliding samples (theta < 0, mean of 11 iterations) at iterations 50, 150 and 499, and
@@ -23,6 +23,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import brentq
 from scipy.special import logsumexp
+
+from npss.weighting.global_weighting import scheduled_epsilon
 
 N, START_MEAN, START_STD, CLIFF = 600, 2.0, 0.5, -100.0
 ITERATIONS, REPORT_AT = 500, (50, 150, 499)
@@ -66,7 +68,7 @@ def run(epsilon: float, gamma: float, smooth: bool, seed: int,
         history[iteration] = mean, std, np.mean(thetas < 0)
         if smooth:
             returns = smoothed(thetas, returns, std)
-        weights = reps_weights(returns, epsilon * (end / epsilon) ** (iteration / (ITERATIONS - 1)))
+        weights = reps_weights(returns, scheduled_epsilon(epsilon, end, ITERATIONS - 1, iteration))
         mean = float(weights @ thetas)
         std = max(float(np.sqrt(weights @ (thetas - mean) ** 2)), std * np.exp(-gamma))
     return history
