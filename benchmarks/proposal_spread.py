@@ -4,8 +4,9 @@ task's own coordinates, against the policy mean's distance.
     python benchmarks/proposal_spread.py RUN_FOLDER [RUN_FOLDER ...] [--trial 0] [--contexts 20]
                                          [--draws 50] [--seed 3]
 
-For a run folder of ``npss-run`` (its ``config.yaml`` and the newest checkpoint of ``--trial``),
-the learner is rebuilt from the run's config and told the checkpointed memory. For ``--contexts``
+For a run folder of ``npss-run`` (its ``config.yaml`` and the newest usable checkpoint of
+``--trial``), the learner is rebuilt from the run's config and its checkpointed state and told
+the checkpointed memory. For ``--contexts``
 samples of the memory's newest generation (every k-th row), theta ~ N(mu(c_i), Sigma_i) is drawn
 ``--draws`` times: mu the policy mean at c_i (``predict_mean``), Sigma_i the covariance that
 sample was drawn with. Printed, as medians over the contexts: the std of the tip's final x and y
@@ -25,18 +26,22 @@ import numpy as np
 import yaml
 
 import npss
+from npss.experiment.checkpoint import load_checkpoint
 from npss.experiment.config import RunConfig
 from npss.samples import Samples
 
 
 def load(folder: Path, trial: int):
-    """(task, learner told the checkpointed memory, memory) of one run folder's trial."""
+    """(task, learner told the checkpointed memory, memory) of one run folder's trial: the
+    learner's checkpointed state (e.g. the step of a falling epsilon) is restored first."""
     config = RunConfig.from_dict(yaml.safe_load((folder / "config.yaml").read_text()))
+    state, _ = load_checkpoint(folder, trial, config)
+    if state is None:
+        raise SystemExit(f"{folder}: no checkpoint of trial {trial}")
     task = npss.make_task(config.task, **config.task_options)
     learner = npss.make_learner(config.learner, task, **config.learner_options)
-    with np.load(folder / "checkpoints" / f"trial_{trial:03d}.npz") as stored:
-        memory = Samples(**{k: stored[k] for k in ("contexts", "thetas", "covariances",
-                                                    "returns")})
+    learner.load_state_dict(state["learner"])
+    memory = Samples(**state["memory"])
     learner.tell(memory)
     return task, learner, memory
 
