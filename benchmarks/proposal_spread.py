@@ -26,7 +26,7 @@ import numpy as np
 import yaml
 
 import npss
-from npss.experiment.checkpoint import load_checkpoint
+from npss.experiment.checkpoint import CheckpointError, load_checkpoint
 from npss.experiment.config import RunConfig
 from npss.samples import Samples
 
@@ -34,11 +34,18 @@ from npss.samples import Samples
 def load(folder: Path, trial: int):
     """(task, learner told the checkpointed memory, memory) of one run folder's trial: the
     learner's checkpointed state (e.g. the step of a falling epsilon) is restored first."""
+    if not (folder / "config.yaml").is_file():
+        raise SystemExit(f"{folder}: not an npss-run folder (no config.yaml)")
     config = RunConfig.from_dict(yaml.safe_load((folder / "config.yaml").read_text()))
-    state, _ = load_checkpoint(folder, trial, config)
+    try:
+        state, _ = load_checkpoint(folder, trial, config)
+    except CheckpointError as error:
+        raise SystemExit(str(error)) from None
     if state is None:
         raise SystemExit(f"{folder}: no checkpoint of trial {trial}")
     task = npss.make_task(config.task, **config.task_options)
+    if not {"final_x", "final_y"} <= set(task.detail_names):
+        raise SystemExit(f"{folder}: task {config.task!r} has no arm tip (hole reaching only)")
     learner = npss.make_learner(config.learner, task, **config.learner_options)
     learner.load_state_dict(state["learner"])
     memory = Samples(**state["memory"])
