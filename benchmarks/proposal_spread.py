@@ -23,23 +23,23 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 import npss
 from npss.experiment.checkpoint import CheckpointError, load_checkpoint
-from npss.experiment.config import RunConfig
+from npss.experiment.runner import UnusableRunFolder, load_config
 from npss.samples import Samples
+
+#: The goal angles theta[6 j + 5] of the hole task's DMP (docs/tasks.md#sec-2).
+GOALS = np.arange(5, 30, 6)
 
 
 def load(folder: Path, trial: int):
-    """(task, learner told the checkpointed memory, memory) of one run folder's trial: the
+    """(config, task, learner told the checkpointed memory, memory) of one run folder's trial: the
     learner's checkpointed state (e.g. the step of a falling epsilon) is restored first."""
-    if not (folder / "config.yaml").is_file():
-        raise SystemExit(f"{folder}: not an npss-run folder (no config.yaml)")
-    config = RunConfig.from_dict(yaml.safe_load((folder / "config.yaml").read_text()))
     try:
+        config = load_config(folder)
         state, _ = load_checkpoint(folder, trial, config)
-    except CheckpointError as error:
+    except (UnusableRunFolder, CheckpointError) as error:
         raise SystemExit(str(error)) from None
     if state is None:
         raise SystemExit(f"{folder}: no checkpoint of trial {trial}")
@@ -50,7 +50,7 @@ def load(folder: Path, trial: int):
     learner.load_state_dict(state["learner"])
     memory = Samples(**state["memory"])
     learner.tell(memory)
-    return task, learner, memory
+    return config, task, learner, memory
 
 
 def tip_spread(task, means: np.ndarray, contexts: np.ndarray, chol: np.ndarray,
@@ -68,10 +68,6 @@ def tip_spread(task, means: np.ndarray, contexts: np.ndarray, chol: np.ndarray,
     return float(np.median(x)), float(np.median(y)), float(details["collided"].mean())
 
 
-#: The goal angles theta[6 j + 5] of the hole task's DMP (docs/tasks.md#sec-2).
-GOALS = np.arange(5, 30, 6)
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("folders", nargs="+", type=Path)
@@ -81,9 +77,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=3)
     args = parser.parse_args()
     for folder in args.folders:
-        task, learner, memory = load(folder, args.trial)
+        config, task, learner, memory = load(folder, args.trial)
         rng = np.random.default_rng(args.seed)
-        newest = np.arange(len(memory) - 600, len(memory))
+        newest = np.arange(len(memory) - config.schedule.per_iteration, len(memory))
         rows = newest[:: max(len(newest) // args.contexts, 1)][: args.contexts]
         contexts, covariances = memory.contexts[rows], memory.covariances[rows]
         means = learner.predict_mean(contexts)
