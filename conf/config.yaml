@@ -6,6 +6,8 @@ defaults:
   - learner: hybrid
   - task: cartpole
   - schedule: paper_${task}
+  # the learner's defaults for this task, if it has any (Learner.task_defaults, e.g. hybrid_hole)
+  - optional learner_task: ${learner}_${task}
   - _self_
 
 trials: 5
@@ -44,7 +46,8 @@ hydra:
 
       Config groups (choose one option each; choosing a task selects schedule=paper_<task>):
       $APP_CONFIG_GROUPS
-      (schema/learner and schema/task are the validation schemas behind the groups, not choices.)
+      (schema/learner and schema/task are the validation schemas behind the groups, not choices;
+      learner_task holds a learner's defaults for one task and is chosen with the pair.)
       Top-level keys: trials (5), trial_ids (null | [t, ...]), seed (0), jobs (1),
       resume (null | <folder> | auto), log_episodes (true), checkpoint_every (10),
       on_bad_return (stop | drop), progress (true), objective (final_eval_return | ...).

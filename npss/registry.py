@@ -81,6 +81,12 @@ def make_config(cls: type, overrides: dict[str, Any], what: str) -> Any:
     return cls(**overrides)
 
 
+def options_for_task(name: str, task: str, overrides: dict[str, Any]) -> dict[str, Any]:
+    """The options of learner ``name`` on task ``task``: its ``task_defaults`` for that task,
+    then ``overrides`` (the user's options win)."""
+    return {**learner_class(name).task_defaults.get(task, {}), **overrides}
+
+
 def make_task(name: str, **overrides: Any) -> Task:
     """Build the task ``name`` (e.g. "hole", "cartpole", "quadratic") with config overrides."""
     cls = task_class(name)
@@ -88,13 +94,15 @@ def make_task(name: str, **overrides: Any) -> Task:
 
 
 def make_learner(name: str, task: Task, **overrides: Any) -> Learner:
-    """Build learner ``name`` ("eager", "memory", "hybrid", "creps") for ``task``."""
+    """Build learner ``name`` ("eager", "memory", "hybrid", "creps") for ``task``, with the
+    learner's defaults for that task (``Learner.task_defaults``) under ``overrides``."""
     cls = learner_class(name)
     if not hasattr(task, "param_dim") or not hasattr(task, "context_dim"):
         raise TypeError(f"make_learner needs a task object, e.g. npss.make_task({task!r}), "
                         f"got {task!r}")
-    return cls(task, make_config(cls.Config, overrides, "learner"))
+    options = options_for_task(name, getattr(task, "name", ""), overrides)
+    return cls(task, make_config(cls.Config, options, "learner"))
 
 
 __all__ = ["LEARNERS", "TASKS", "learner_class", "load_plugins", "make_config", "make_learner",
-           "make_task", "task_class"]
+           "make_task", "options_for_task", "task_class"]

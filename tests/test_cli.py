@@ -11,8 +11,9 @@ import pandas as pd
 import pytest
 from hydra import compose, initialize_config_module
 
+import npss
 from npss.cli.run import ConfigError, compose_run_config
-from npss.experiment.config import from_hydra, register_schemas
+from npss.experiment.config import RunConfig, from_hydra, register_schemas
 
 register_schemas()
 
@@ -42,6 +43,25 @@ def test_choosing_a_task_selects_its_paper_schedule() -> None:
     assert (cartpole.schedule.initial, cartpole.schedule.per_iteration,
             cartpole.schedule.keep) == (300, 60, 300)
     assert compose_run_config(["task=hole", "schedule=smoke"]).schedule.initial == 40
+
+
+def test_a_learner_s_task_defaults_apply_under_the_user_s_options() -> None:
+    from npss.learners.hybrid import HybridLearner
+
+    assert HybridLearner.task_defaults["hole"] == {"local_features": "squares",
+                                                   "epsilon_final": 0.15}
+    hole = compose_run_config(["learner=hybrid", "task=hole"]).learner_options
+    assert (hole["local_features"], hole["epsilon_final"]) == ("squares", 0.15)
+    cartpole = compose_run_config(["learner=hybrid", "task=cartpole"]).learner_options
+    assert (cartpole["local_features"], cartpole["epsilon_final"]) == ("linear", 0.0)
+    mine = compose_run_config(["learner=hybrid", "task=hole", "learner.local_features=linear"])
+    assert (mine.learner_options["local_features"], mine.learner_options["epsilon_final"]) == (
+        "linear", 0.15)
+    # the same options as the Python API's (RunConfig by hand, npss.make_learner)
+    by_hand = RunConfig(task="hole", learner="hybrid").resolved().learner_options
+    assert by_hand == hole
+    learner = npss.make_learner("hybrid", npss.make_task("hole"), epsilon_final=0.0)
+    assert (learner.config.local_features, learner.config.epsilon_final) == ("squares", 0.0)
 
 
 @pytest.mark.parametrize(

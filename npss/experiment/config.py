@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any, Optional, get_type_hints
 
-from npss.registry import LEARNERS, TASKS, learner_class, make_config, task_class
+from npss.registry import LEARNERS, TASKS, learner_class, make_config, options_for_task, task_class
 
 #: Keys that may differ between a run and its resumption: they do not change results.
 NON_RESULT_KEYS = ("jobs", "progress", "resume", "objective")
@@ -113,7 +113,11 @@ class RunConfig:
             raise ValueError("schedule must be an npss.experiment.config.Schedule")
         # Build both Configs once: their __post_init__ validates every option.
         make_config(task_class(self.task).Config, dict(self.task_options), "task")
-        make_config(learner_class(self.learner).Config, dict(self.learner_options), "learner")
+        make_config(learner_class(self.learner).Config, self._learner_options(), "learner")
+
+    def _learner_options(self) -> dict[str, Any]:
+        """``learner_options`` over the learner's defaults for this task."""
+        return options_for_task(self.learner, self.task, dict(self.learner_options))
 
     @property
     def trial_list(self) -> list[int]:
@@ -131,7 +135,7 @@ class RunConfig:
         """The same configuration with every task and learner option spelled out (defaults
         included), so that a stored config.yaml says exactly what a run used."""
         task = make_config(task_class(self.task).Config, dict(self.task_options), "task")
-        learner = make_config(learner_class(self.learner).Config, dict(self.learner_options),
+        learner = make_config(learner_class(self.learner).Config, self._learner_options(),
                               "learner")
         return dataclasses.replace(
             self, task_options=_plain(dataclasses.asdict(task)),
@@ -205,6 +209,12 @@ def register_schemas() -> None:
             store.store(group=f"schema/{group}", name=name, node=schema)
             if not conf.joinpath(group, f"{name}.yaml").is_file():  # a plugin: no YAML needed
                 store.store(group=group, name=name, node=schema)
+    # The learners' task-specific defaults (Learner.task_defaults), one node per pair, chosen by
+    # conf/config.yaml's "optional learner_task: ${learner}_${task}" after the learner's node.
+    for name in LEARNERS:
+        for task, values in learner_class(name).task_defaults.items():
+            store.store(group="learner_task", name=f"{name}_{task}", node=dict(values),
+                        package="learner")
 
 
 def from_hydra(cfg: Any) -> RunConfig:

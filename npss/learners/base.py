@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -107,11 +107,16 @@ class Learner(ABC):
     Subclasses set ``name``, ``Config`` (a frozen dataclass of hyperparameters),
     ``diagnostic_keys``, and implement ``_tell(samples, timer) -> dict`` and
     ``_ask(contexts, rng, timer) -> (means, covariances, dict)``; ``ask`` then samples.
+    ``task_defaults`` holds the Config values that differ on some task (none by default).
     """
 
     name: ClassVar[str]
     Config: ClassVar[type]
     diagnostic_keys: ClassVar[tuple[str, ...]] = ()
+    #: Task-specific defaults: task name -> {Config field: value}, applied before the user's
+    #: options by ``npss.make_learner``, ``RunConfig`` and ``npss-run`` (the Hydra group
+    #: ``learner_task``); each one documented, with its measured reason, in the learner's module.
+    task_defaults: ClassVar[Mapping[str, Mapping[str, Any]]] = {}
 
     def __init__(self, task: Any, config: Any = None) -> None:
         self.task = task

@@ -76,6 +76,17 @@ class HybridLearner(LocallyWeightedLearner):
 
     name: ClassVar[str] = "hybrid"
     Config: ClassVar[type] = HybridConfig
+    #: On hole reaching (fancy-gym's variant) the local regression bends with the context and the
+    #: global bound falls from 0.5 to 0.15 over 500 weighting steps. Measured
+    #: (docs/ablations.md#sec-16, 5 trials x 500 iterations against the generic defaults):
+    #: held-out distance 0.031 m against 0.059 m, exploratory collisions 0.104 against 0.157,
+    #: held-out collisions 0.00 against 0.02, exploratory return -10.5 against -15.8, held-out
+    #: return -0.002 against -1.6. Not generic: on cart-pole either change brings the hybrid
+    #: below 490 (485.4 with both); on ``hole_toolbox`` (2 trials) one trial's held-out return was
+    #: 3x worse.
+    task_defaults: ClassVar[dict[str, dict[str, Any]]] = {
+        "hole": {"local_features": "squares", "epsilon_final": 0.15},
+    }
     diagnostic_keys: ClassVar[tuple[str, ...]] = (
         GlobalWeighting.diagnostic_keys
         + LOCALITY_DIAGNOSTICS + WEIGHTING_DIAGNOSTICS + FIT_DIAGNOSTICS + ("generation_size",)
