@@ -48,8 +48,9 @@ def test_choosing_a_task_selects_its_paper_schedule() -> None:
 def test_a_learner_s_task_defaults_apply_under_the_user_s_options() -> None:
     from npss.learners.hybrid import HybridLearner
 
-    assert HybridLearner.task_defaults["hole"] == {"local_features": "squares",
-                                                   "epsilon_final": 0.15}
+    for task in ("hole", "hole_toolbox"):
+        assert HybridLearner.task_defaults[task] == {"local_features": "squares",
+                                                     "epsilon_final": 0.15}
     hole = compose_run_config(["learner=hybrid", "task=hole"]).learner_options
     assert (hole["local_features"], hole["epsilon_final"]) == ("squares", 0.15)
     cartpole = compose_run_config(["learner=hybrid", "task=cartpole"]).learner_options

@@ -76,16 +76,20 @@ class HybridLearner(LocallyWeightedLearner):
 
     name: ClassVar[str] = "hybrid"
     Config: ClassVar[type] = HybridConfig
-    #: On hole reaching (fancy-gym's variant) the local regression bends with the context and the
-    #: global bound falls from 0.5 to 0.15 over 500 weighting steps. Measured
-    #: (docs/ablations.md#sec-16, 5 trials x 500 iterations against the generic defaults):
-    #: held-out distance 0.031 m against 0.059 m, exploratory collisions 0.104 against 0.157,
-    #: held-out collisions 0.00 against 0.02, exploratory return -10.5 against -15.8, held-out
-    #: return -0.002 against -1.6. Not generic: on cart-pole either change brings the hybrid
-    #: below 490 (485.4 with both); on ``hole_toolbox`` (2 trials) one trial's held-out return was
-    #: 3x worse.
+    #: On both hole-reaching tasks the local regression bends with the context and the global
+    #: bound falls from 0.5 to 0.15 over 500 weighting steps. Measured (docs/ablations.md#sec-16,
+    #: 5 trials x 500 iterations against the generic defaults): on ``hole`` held-out distance
+    #: 0.031 m against 0.059 m, exploratory collisions 0.104 against 0.157, held-out collisions
+    #: 0.00 against 0.02, exploratory return -10.5 against -15.8, held-out return -0.002 against
+    #: -1.6; on ``hole_toolbox`` held-out distance 0.028 m against 0.051 m and exploratory
+    #: collisions 0.106 against 0.178 (each better in 5 of 5 trials), exploratory return -6.4e4
+    #: against -1.1e5, held-out return better in 4 of 5 trials (mean -1.5e4 against -1.1e4 at the
+    #: last iteration, one trial's means colliding in 3 of 100 contexts there; -9.2e3 against
+    #: -1.1e4 over the last 50 iterations). Not generic: on cart-pole either change brings the
+    #: hybrid below 490 (485.4 with both).
     task_defaults: ClassVar[dict[str, dict[str, Any]]] = {
         "hole": {"local_features": "squares", "epsilon_final": 0.15},
+        "hole_toolbox": {"local_features": "squares", "epsilon_final": 0.15},
     }
     diagnostic_keys: ClassVar[tuple[str, ...]] = (
         GlobalWeighting.diagnostic_keys

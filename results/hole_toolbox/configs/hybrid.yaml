@@ -54,7 +54,7 @@ task_options:
   chunk_episodes: 600
 learner_options:
   epsilon: 0.5
-  epsilon_final: 0.0
+  epsilon_final: 0.15
   epsilon_decay_iterations: 500
   features: nystrom
   nystrom_size: 500
@@ -91,7 +91,7 @@ learner_options:
   return_transform: none
   dual_threads: 1
   gamma_per_dim: 0.02
-  local_features: linear
+  local_features: squares
   ridge_scale: 0.0001
   query_chunk: 300
   query_threads: 1
