@@ -49,7 +49,7 @@ def test_a_learner_s_task_defaults_apply_under_the_user_s_options() -> None:
     from npss.learners.hybrid import HybridLearner
 
     for task in ("hole", "hole_toolbox"):
-        assert HybridLearner.task_defaults[task] == {"local_features": "squares",
+        assert HybridLearner.task_defaults[task] == {"local_features": "squares", "epsilon": 1.0,
                                                      "epsilon_final": 0.15}
     hole = compose_run_config(["learner=hybrid", "task=hole"]).learner_options
     assert (hole["local_features"], hole["epsilon_final"]) == ("squares", 0.15)

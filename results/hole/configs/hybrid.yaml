@@ -45,7 +45,7 @@ task_options:
   init_weight_std: 0.05
   chunk_episodes: 128
 learner_options:
-  epsilon: 0.5
+  epsilon: 1.0
   epsilon_final: 0.15
   epsilon_decay_iterations: 500
   features: nystrom

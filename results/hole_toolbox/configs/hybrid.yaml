@@ -53,7 +53,7 @@ task_options:
   init_weight_std: 20.0
   chunk_episodes: 600
 learner_options:
-  epsilon: 0.5
+  epsilon: 1.0
   epsilon_final: 0.15
   epsilon_decay_iterations: 500
   features: nystrom
