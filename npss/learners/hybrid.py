@@ -76,24 +76,16 @@ class HybridLearner(LocallyWeightedLearner):
 
     name: ClassVar[str] = "hybrid"
     Config: ClassVar[type] = HybridConfig
-    #: On both hole-reaching tasks the local regression bends with the context and the global
-    #: bound falls to 0.15 over 500 weighting steps. Measured (docs/ablations.md#sec-16,
-    #: 5 trials x 500 iterations against the generic defaults): on ``hole`` held-out distance
-    #: 0.031 m against 0.059 m, exploratory collisions 0.104 against 0.157, held-out collisions
-    #: 0.00 against 0.02, exploratory return -10.5 against -15.8, held-out return -0.002 against
-    #: -1.6; on ``hole_toolbox`` held-out distance 0.028 m against 0.051 m and exploratory
-    #: collisions 0.106 against 0.178 (each better in 5 of 5 trials), exploratory return -6.4e4
-    #: against -1.1e5, held-out return better in 4 of 5 trials (mean -1.5e4 against -1.1e4 at the
-    #: last iteration, one trial's means colliding in 3 of 100 contexts there; -9.2e3 against
-    #: -1.1e4 over the last 50 iterations). Not generic: on cart-pole either change brings the
-    #: hybrid below 490 (485.4 with both).
-    #: The bound starts at 1.0 there (section 16, 2 trials per task x 500 iterations against
-    #: 0.5 -> 0.15): the mean moves 4-5x faster early (held-out distance at iteration 150 0.058 /
-    #: 0.063 m against 0.234 / 0.312 on ``hole``, 0.305 / 0.302 against 0.674 / 0.645 on
-    #: ``hole_toolbox``) and ends closer (0.020 / 0.024 against 0.032 / 0.035; 0.010 / 0.013
-    #: against 0.022 / 0.043, held-out success 0.35 / 0.09 against 0.04 / 0), with the same
-    #: exploratory collisions at the end (0.105 / 0.111; 0.112 / 0.123) but more in between
-    #: (over the run 0.21 against 0.17 on ``hole``, 0.18 against 0.14 on ``hole_toolbox``).
+    #: On both hole-reaching tasks the local regression bends with the context (squares) and the
+    #: global bound falls from 1.0 to 0.15 over 500 weighting steps (docs/ablations.md#sec-16).
+    #: Measured, 5 trials x 500 iterations against the generic defaults (linear, a constant 0.5):
+    #: on ``hole`` held-out distance 0.020 m against 0.061 m, exploratory collisions 0.100 against
+    #: 0.154, held-out collisions 0.004 against 0.020; on ``hole_toolbox`` 0.013 m against 0.051 m,
+    #: 0.115 against 0.175, held-out success 0.17 against 0.02, held-out return -4.1e3 against
+    #: -1.1e4. Squares with the bound falling from 0.5 (5 trials each) ended at 0.031 m and 0.028 m;
+    #: the start at 1.0 moves the mean 4-5x faster early, at more collisions in mid-run (0.21
+    #: against 0.17 of the exploration over a ``hole`` run). Not generic: on cart-pole squares and
+    #: a falling bound bring the hybrid below 490 (485.4).
     task_defaults: ClassVar[dict[str, dict[str, Any]]] = {
         "hole": {"local_features": "squares", "epsilon": 1.0, "epsilon_final": 0.15},
         "hole_toolbox": {"local_features": "squares", "epsilon": 1.0, "epsilon_final": 0.15},
