@@ -29,8 +29,12 @@ from npss.experiment.checkpoint import CheckpointError, load_checkpoint
 from npss.experiment.runner import UnusableRunFolder, load_config
 from npss.samples import Samples
 
-#: The goal angles theta[6 j + 5] of the hole task's DMP (docs/tasks.md#sec-2).
-GOALS = np.arange(5, 30, 6)
+
+def goal_columns(task) -> np.ndarray:
+    """The goal angles of the hole tasks' DMP parameters: theta[(B + 1) j + B] for B basis
+    functions per joint (docs/tasks.md#sec-2)."""
+    basis = task.config.num_basis
+    return np.arange(basis, task.param_dim, basis + 1)
 
 
 def load(folder: Path, trial: int):
@@ -86,9 +90,10 @@ def main() -> None:
         distance = task.rollout(means, contexts, rng).details["distance"]
         sx, sy, collided = tip_spread(task, means, contexts, np.linalg.cholesky(covariances),
                                       np.arange(means.shape[1]), args.draws, rng)
-        goal_block = covariances[:, GOALS][:, :, GOALS]
+        goals = goal_columns(task)
+        goal_block = covariances[:, goals][:, :, goals]
         gx, _, goal_collided = tip_spread(task, means, contexts, np.linalg.cholesky(goal_block),
-                                          GOALS, args.draws, rng)
+                                          goals, args.draws, rng)
         principal = np.sqrt(np.linalg.eigvalsh(covariances))
         print(f"{folder}: tip std x {1e3 * sx:.1f} mm, y {1e3 * sy:.1f} mm, collided "
               f"{collided:.3f}; mean's distance {1e3 * np.median(distance):.1f} mm; log det "

@@ -43,6 +43,10 @@ from npss.weighting.locality import (
 
 WEIGHTING_DIAGNOSTICS = ("kl_u_mean", "kl_u_max", "ess_u_min", "ess_u_median")
 
+#: The hybrid's defaults on both hole-reaching tasks (``HybridLearner.task_defaults``).
+HOLE_DEFAULTS: dict[str, Any] = {"local_features": "squares", "epsilon": 1.0,
+                                 "epsilon_final": 0.15}
+
 
 @dataclass(frozen=True)
 class HybridConfig(LocalityConfig, LocalFitConfig, GlobalWeightingConfig):
@@ -87,8 +91,7 @@ class HybridLearner(LocallyWeightedLearner):
     #: against 0.17 of the exploration over a ``hole`` run). Not generic: on cart-pole squares and
     #: a falling bound bring the hybrid below 490 (485.4).
     task_defaults: ClassVar[dict[str, dict[str, Any]]] = {
-        "hole": {"local_features": "squares", "epsilon": 1.0, "epsilon_final": 0.15},
-        "hole_toolbox": {"local_features": "squares", "epsilon": 1.0, "epsilon_final": 0.15},
+        "hole": HOLE_DEFAULTS, "hole_toolbox": HOLE_DEFAULTS,
     }
     diagnostic_keys: ClassVar[tuple[str, ...]] = (
         GlobalWeighting.diagnostic_keys
