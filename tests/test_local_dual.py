@@ -92,6 +92,43 @@ def test_fifo_mixture_of_generations_converges() -> None:
     np.testing.assert_allclose(sol.kl, eps, atol=1e-7)
 
 
+def test_returns_tied_at_their_cap_stop_at_the_eta_bound_with_matched_features() -> None:
+    """When the returns tied at their maximum (cart-pole's cap of 500) hold so much of q's mass
+    that KL(p || q) < eps even as eta -> 0, the bound cannot bind: eta stops at its lower bound
+    (dg/deta > 0 there) and Newton solves for nu alone. Every dual converges on the projected
+    gradient, p matches the features and keeps KL <= eps, and a bounded scipy solve finds no
+    lower dual value than the rest of the way to eta_min gives; before, most of these duals ran
+    50 iterations without converging, some with p one-hot and KL > eps."""
+    rng = np.random.default_rng(0)
+    n = 300
+    contexts = rng.uniform(size=(n, 2))
+    raw = np.where(rng.uniform(size=n) < 0.6, 500.0, rng.uniform(100.0, 499.0, size=n))
+    returns, _ = standardise_returns(raw)
+    locality = adaptive_locality(rng.uniform(size=(60, 2)), contexts, LocalityConfig(), 24)
+    eps = capped_epsilon(1.0, locality.ess)
+    phi = linear_features(contexts)
+    config = LocalDualConfig()
+    sol = solve_local_duals(locality.log_q, returns, phi, eps, config, q=locality.q)
+    top = raw == raw.max()
+    bound = sol.eta_at_bound
+    assert bound.sum() >= 30  # the case under test, for most queries
+    assert sol.converged.all() and sol.iterations.max() <= 30
+    assert np.all(sol.eta[bound] <= 2 * config.eta_min)
+    assert np.all(sol.kl[bound] < eps[bound])  # the bound cannot bind: KKT with dg/deta > 0
+    np.testing.assert_allclose(sol.kl[~bound], eps[~bound], atol=1e-7)  # the others: it binds
+    np.testing.assert_allclose(sol.weights @ phi, locality.q @ phi, atol=1e-6)
+    assert np.all(sol.weights[bound][:, ~top].sum(axis=1) < 1e-12)  # p lives on the tied returns
+    for j in np.flatnonzero(bound)[:6]:
+        x = np.r_[sol.eta[j], sol.nu[j]]
+        ours = scipy_dual(x, locality.q[j], returns, phi, eps[j])
+        ref = minimize(scipy_dual, x, args=(locality.q[j], returns, phi, eps[j]),
+                       method="L-BFGS-B", bounds=[(config.eta_min, 1e6)] + [(None, None)] * 2,
+                       options=dict(ftol=1e-15, gtol=1e-12, maxiter=2000))
+        # eta stops within 2x of eta_min, where g still falls by (eps - KL) per unit of eta
+        assert ours - (eps[j] - sol.kl[j]) * (sol.eta[j] - config.eta_min) <= ref.fun + 1e-10
+        np.testing.assert_allclose(ref.x[0], config.eta_min)
+
+
 def test_warm_starts_from_the_nearest_seed_match_cold_starts() -> None:
     """Seeds (every stride-th query) start cold, every query from its nearest seed's solution
     (docs/algorithms.md#sec-6.3): the same optimum to the Newton tolerance, fewer iterations,

@@ -15,7 +15,8 @@ with eps_j = min(eps, 1/2 log ESS_q,j) so that no single neighbour can absorb th
 eta^{1/2}) under p (docs/algorithms.md#sec-3.6), one GEMM of p with the per-sample moments of z =
 [R~, phi]. Each Newton step is limited by a fraction-to-boundary rule so that eta_min < eta <
 eta_max and by a cap on how far eta may shrink in one step, and Armijo backtracking runs only on the
-rows that are still active.
+rows that are still active. Near eta_min the bound is an active constraint (``at_lower_bound``):
+eta stays and Newton solves for nu alone, the optimality test uses the projected gradient.
 """
 
 from __future__ import annotations
@@ -241,8 +242,14 @@ def _evaluate(
     return value, grad, hess, ell, total, kl
 
 
-def _newton_direction(grad: Array, hess: Array) -> Array:
-    """-(H + mu I)^{-1} grad with a small relative damping mu; gradient descent if singular."""
+def _newton_direction(grad: Array, hess: Array, fixed: np.ndarray | None = None) -> Array:
+    """-(H + mu I)^{-1} grad with a small relative damping mu; gradient descent if singular. The
+    ``fixed`` rows (m,) bool keep eta: their step solves the nu block alone (step_eta = 0)."""
+    if fixed is not None and fixed.any():
+        grad, hess = grad.copy(), hess.copy()
+        grad[fixed, 0] = 0.0
+        hess[fixed, 0, :] = hess[fixed, :, 0] = 0.0
+        hess[fixed, 0, 0] = 1.0
     k = grad.shape[1]
     mu = 1e-10 * np.trace(hess, axis1=1, axis2=2) / k + 1e-12
     try:
@@ -252,6 +259,30 @@ def _newton_direction(grad: Array, hess: Array) -> Array:
     bad = ~np.all(np.isfinite(step), axis=1) | (np.einsum("mk,mk->m", step, grad) >= 0)
     step[bad] = -grad[bad]
     return step
+
+
+def at_lower_bound(grad: Array, eta: Array, eta_min: float, tol: float) -> np.ndarray:
+    """The duals (m,) whose eta stays where it is for the next Newton step, which then solves for
+    nu alone (docs/algorithms.md#sec-6.3): eta within 2x of eta_min (``eta_at_bound``) while
+    dg/deta = eps - KL > 0 still asks for a smaller eta (the bound is active: the KL bound cannot
+    bind, as when, late on cart-pole, the returns tied at the cap of 500 hold so much of q's mass
+    that KL(p || q) < eps even in the limit eta -> 0), or while nu has not converged there yet
+    (eta raced to its bound ahead of nu, whose tilt nu / eta then makes p one-hot; nu first, then
+    the sign of dg/deta decides)."""
+    near = eta <= 2.0 * eta_min
+    if not near.any():
+        return near
+    return near & ((grad[:, 0] > 0) | (np.linalg.norm(grad[:, 1:], axis=1) >= tol))
+
+
+def projected_gradient_norm(grad: Array, fixed: np.ndarray) -> Array:
+    """||grad g|| (m,) with the eta component left out on the ``fixed`` rows (``at_lower_bound``):
+    the optimality measure of the bounded dual, zero at a KKT point."""
+    if not fixed.any():
+        return np.linalg.norm(grad, axis=1)
+    free = grad.copy()
+    free[fixed, 0] = 0.0
+    return np.linalg.norm(free, axis=1)
 
 
 def _max_step(eta: Array, step_eta: Array, config: LocalDualConfig) -> Array:
@@ -369,13 +400,16 @@ def _solve(
     iterations = np.zeros(x.shape[0], dtype=np.int64)
     stalled = np.zeros(x.shape[0], dtype=bool)
     for _ in range(int(config.newton_max_iter)):
-        rows = np.flatnonzero((np.linalg.norm(it.grad, axis=1) >= config.newton_tol) & ~stalled)
+        fixed = at_lower_bound(it.grad, it.x[:, 0], config.eta_min, config.newton_tol)
+        grad_norm = projected_gradient_norm(it.grad, fixed)
+        rows = np.flatnonzero((grad_norm >= config.newton_tol) & ~stalled)
         if rows.size == 0:
             break
         iterations[rows] += 1
-        step = _newton_direction(it.grad[rows], it.hess[rows])
+        step = _newton_direction(it.grad[rows], it.hess[rows], fixed[rows])
         stalled[_armijo(it, rows, step, problem, phi_hat, epsilon, config)] = True
-    grad_norm = np.linalg.norm(it.grad, axis=1)
+    fixed = at_lower_bound(it.grad, it.x[:, 0], config.eta_min, config.newton_tol)
+    grad_norm = projected_gradient_norm(it.grad, fixed)
     eta = it.x[:, 0]
     weights = it.weights
     weights /= it.totals[:, None]  # the solver's own array: normalise in place
