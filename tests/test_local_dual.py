@@ -121,12 +121,14 @@ def test_returns_tied_at_their_cap_stop_at_the_eta_bound_with_matched_features()
     for j in np.flatnonzero(bound)[:6]:
         x = np.r_[sol.eta[j], sol.nu[j]]
         ours = scipy_dual(x, locality.q[j], returns, phi, eps[j])
-        ref = minimize(scipy_dual, x, args=(locality.q[j], returns, phi, eps[j]),
-                       method="L-BFGS-B", bounds=[(config.eta_min, 1e6)] + [(None, None)] * 2,
-                       options=dict(ftol=1e-15, gtol=1e-12, maxiter=2000))
+        refs = [minimize(scipy_dual, start, args=(locality.q[j], returns, phi, eps[j]),
+                         method="L-BFGS-B", bounds=[(config.eta_min, 1e6)] + [(None, None)] * 2,
+                         options=dict(ftol=1e-15, gtol=1e-12, maxiter=5000))
+                for start in (x, np.r_[1.0, 0.0, 0.0])]  # from our optimum, and cold
         # eta stops within 2x of eta_min, where g still falls by (eps - KL) per unit of eta
-        assert ours - (eps[j] - sol.kl[j]) * (sol.eta[j] - config.eta_min) <= ref.fun + 1e-10
-        np.testing.assert_allclose(ref.x[0], config.eta_min)
+        best = min(ref.fun for ref in refs)
+        assert ours - (eps[j] - sol.kl[j]) * (sol.eta[j] - config.eta_min) <= best + 1e-10
+        np.testing.assert_allclose(refs[0].x[0], config.eta_min)
 
 
 def test_warm_starts_from_the_nearest_seed_match_cold_starts() -> None:
