@@ -54,7 +54,9 @@ class LocalDualConfig:
     took 0.10-0.12 s instead of 0.15-0.20 s (3 interleaved pairs of medians of 7, 2 busy cores);
     eta agrees to 2e-7 (relative), the weights to 2e-8."""
     eta_min: float = 1e-6
-    """Lower bound of eta. Default (not from the paper): reaching it signals collapse."""
+    """Lower bound of eta. Default (not from the paper): reaching it means that the KL bound
+    cannot bind (returns tied at their best hold enough of q's mass, ``at_lower_bound``) or, if
+    the dual then does not converge, a collapse."""
     eta_max: float = 1e6
     """Upper bound of eta. Default (not from the paper): eta in [1e-6, 1e6], as for the global
     dual."""
