@@ -44,16 +44,18 @@ hydra:
       \ resume=<run folder>     continue an interrupted run\n\nConfig groups (choose\
       \ one option each; choosing a task selects schedule=paper_<task>):\n$APP_CONFIG_GROUPS\n\
       (schema/learner and schema/task are the validation schemas behind the groups,\
-      \ not choices.)\nTop-level keys: trials (5), trial_ids (null | [t, ...]), seed\
-      \ (0), jobs (1),\nresume (null | <folder> | auto), log_episodes (true), checkpoint_every\
-      \ (10),\non_bad_return (stop | drop), progress (true), objective (final_eval_return\
-      \ | ...).\nSet any learner or task option with its group prefix, e.g. learner.epsilon=1.0.\n\
-      \nExamples:\n  npss-run learner=hybrid task=hole                  the paper's\
-      \ hole-reaching experiment\n  npss-run learner=memory task=cartpole trials=3\
-      \ seed=7\n  npss-run learner=eager task=hole schedule=smoke    a tiny schedule,\
-      \ seconds\n  npss-run -m learner=eager,memory,hybrid task=cartpole\n  npss-run\
-      \ --cfg job learner=memory                  print the composed configuration\n\
-      \nThe default configuration:\n-------\n$CONFIG\n-------\n${hydra.help.footer}\n"
+      \ not choices;\nlearner_task holds a learner's defaults for one task and is\
+      \ chosen with the pair.)\nTop-level keys: trials (5), trial_ids (null | [t,\
+      \ ...]), seed (0), jobs (1),\nresume (null | <folder> | auto), log_episodes\
+      \ (true), checkpoint_every (10),\non_bad_return (stop | drop), progress (true),\
+      \ objective (final_eval_return | ...).\nSet any learner or task option with\
+      \ its group prefix, e.g. learner.epsilon=1.0.\n\nExamples:\n  npss-run learner=hybrid\
+      \ task=hole                  the paper's hole-reaching experiment\n  npss-run\
+      \ learner=memory task=cartpole trials=3 seed=7\n  npss-run learner=eager task=hole\
+      \ schedule=smoke    a tiny schedule, seconds\n  npss-run -m learner=eager,memory,hybrid\
+      \ task=cartpole\n  npss-run --cfg job learner=memory                  print\
+      \ the composed configuration\n\nThe default configuration:\n-------\n$CONFIG\n\
+      -------\n${hydra.help.footer}\n"
   hydra_help:
     template: 'Hydra (${hydra.runtime.version})
 
@@ -162,6 +164,7 @@ hydra:
     choices:
       task: hole
       learner: hybrid
+      learner_task: hybrid_hole
       schedule: paper_hole
       hydra/env: default
       hydra/callbacks: null
@@ -175,8 +178,8 @@ hydra:
   verbose: false
 learner:
   name: hybrid
-  epsilon: 0.5
-  epsilon_final: 0.0
+  epsilon: 1.0
+  epsilon_final: 0.15
   epsilon_decay_iterations: 500
   features: nystrom
   nystrom_size: 500
@@ -213,7 +216,7 @@ learner:
   return_transform: none
   dual_threads: 1
   gamma_per_dim: 0.02
-  local_features: linear
+  local_features: squares
   ridge_scale: 0.0001
   query_chunk: 300
   query_threads: 1
