@@ -131,6 +131,29 @@ def test_returns_tied_at_their_cap_stop_at_the_eta_bound_with_matched_features()
         np.testing.assert_allclose(refs[0].x[0], config.eta_min)
 
 
+@settings(max_examples=12, deadline=None)
+@given(seed=st.integers(0, 10_000), tied=st.floats(0.2, 0.95), cap=st.floats(1.0, 1e3))
+def test_every_dual_converges_within_its_budget_whatever_share_of_returns_ties(
+    seed: int, tied: float, cap: float
+) -> None:
+    """Any share of returns tied at their maximum, any return scale: every local dual converges
+    (on the projected gradient where eta rests on its lower bound), keeps KL(p || q) <= eps and
+    matches the features."""
+    rng = np.random.default_rng(seed)
+    contexts = rng.uniform(size=(200, 2))
+    raw = np.where(rng.uniform(size=200) < tied, cap, cap * rng.uniform(0.0, 0.99, size=200))
+    returns, degenerate = standardise_returns(raw)
+    if degenerate:
+        return
+    locality = adaptive_locality(rng.uniform(size=(24, 2)), contexts, LocalityConfig(), 24)
+    eps = capped_epsilon(1.0, locality.ess)
+    phi = linear_features(contexts)
+    sol = solve_local_duals(locality.log_q, returns, phi, eps, LocalDualConfig(), q=locality.q)
+    assert sol.converged.all()
+    assert np.all(sol.kl <= eps + 1e-7)
+    np.testing.assert_allclose(sol.weights @ phi, locality.q @ phi, atol=1e-6)
+
+
 def test_warm_starts_from_the_nearest_seed_match_cold_starts() -> None:
     """Seeds (every stride-th query) start cold, every query from its nearest seed's solution
     (docs/algorithms.md#sec-6.3): the same optimum to the Newton tolerance, fewer iterations,
