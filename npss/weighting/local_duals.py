@@ -393,6 +393,13 @@ def warm_starts(queries: Array, seeds: Array, solution: LocalDualSolution) -> Ar
     return np.concatenate([solution.eta[nearest, None], solution.nu[nearest]], axis=1)
 
 
+def _optimality(it: _Iterates, config: LocalDualConfig) -> tuple[np.ndarray, Array]:
+    """The rows whose eta rests on its lower bound (``at_lower_bound``) and every row's projected
+    gradient norm, the stopping measure of the Newton method."""
+    fixed = at_lower_bound(it.grad, it.x[:, 0], config.eta_min, config.newton_tol)
+    return fixed, projected_gradient_norm(it.grad, fixed)
+
+
 def _solve(
     problem: _Problem, phi_hat: Array, epsilon: Array, config: LocalDualConfig, x: Array
 ) -> LocalDualSolution:
@@ -402,16 +409,14 @@ def _solve(
     iterations = np.zeros(x.shape[0], dtype=np.int64)
     stalled = np.zeros(x.shape[0], dtype=bool)
     for _ in range(int(config.newton_max_iter)):
-        fixed = at_lower_bound(it.grad, it.x[:, 0], config.eta_min, config.newton_tol)
-        grad_norm = projected_gradient_norm(it.grad, fixed)
+        fixed, grad_norm = _optimality(it, config)
         rows = np.flatnonzero((grad_norm >= config.newton_tol) & ~stalled)
         if rows.size == 0:
             break
         iterations[rows] += 1
         step = _newton_direction(it.grad[rows], it.hess[rows], fixed[rows])
         stalled[_armijo(it, rows, step, problem, phi_hat, epsilon, config)] = True
-    fixed = at_lower_bound(it.grad, it.x[:, 0], config.eta_min, config.newton_tol)
-    grad_norm = projected_gradient_norm(it.grad, fixed)
+    grad_norm = _optimality(it, config)[1]
     eta = it.x[:, 0]
     weights = it.weights
     weights /= it.totals[:, None]  # the solver's own array: normalise in place
