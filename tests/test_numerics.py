@@ -84,6 +84,16 @@ def test_pack_unpack_round_trip(rng):
     assert position[rows, cols].tolist() == list(range(10))
 
 
+def test_packed_indices_are_cached_and_read_only():
+    first, second = packed_indices(5), packed_indices(5)
+    assert all(a is b for a, b in zip(first, second, strict=True))
+    for array in first:
+        with pytest.raises(ValueError):
+            array[0] = 0
+    np.testing.assert_array_equal(first[2], first[2].T)  # the map is symmetric
+    assert sorted(first[2][first[0], first[1]].tolist()) == list(range(15))
+
+
 def test_row_block_packing_equals_the_gathered_upper_triangle(rng):
     vectors = rng.normal(size=(7, 31))
     rows, cols, _ = packed_indices(31)
