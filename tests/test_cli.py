@@ -63,6 +63,10 @@ def test_a_learner_s_task_defaults_apply_under_the_user_s_options() -> None:
     assert by_hand == hole
     learner = npss.make_learner("hybrid", npss.make_task("hole"), epsilon_final=0.0)
     assert (learner.config.local_features, learner.config.epsilon_final) == ("squares", 0.0)
+    memory = compose_run_config(["learner=memory", "task=hole_toolbox"]).learner_options
+    assert (memory["epsilon"], memory["epsilon_final"]) == (1.0, 0.15)
+    memory = compose_run_config(["learner=memory", "task=cartpole"]).learner_options
+    assert (memory["epsilon"], memory["epsilon_final"]) == (0.5, 0.0)
 
 
 @pytest.mark.parametrize(

@@ -368,3 +368,46 @@ def test_predict_mean_gives_the_means_of_ask(name: str) -> None:
     means = learner.predict_mean(contexts)
     np.testing.assert_array_equal(means, learner.ask(contexts, np.random.default_rng(0)).means)
     np.testing.assert_array_equal(means, learner.ask(contexts, np.random.default_rng(9)).means)
+
+
+def test_memory_local_bound_falls_on_schedule_and_resumes() -> None:
+    """``epsilon_final``: the local bound of weighting step k is epsilon (final / epsilon)^(k / K),
+    the duals meet it (below the per-query cap), each step's proposals are those of a learner
+    with that bound held constant, and a learner restored from ``state_dict`` continues the
+    schedule where it stopped."""
+    from npss.weighting.global_weighting import scheduled_epsilon
+
+    task = npss.make_task("quadratic", param_dim=4, context_dim=2)
+    options = dict(epsilon=0.8, epsilon_final=0.2, epsilon_decay_iterations=3)
+    learner = npss.make_learner("memory", task, **options)
+    queries = np.array([[0.0, 0.0], [0.5, -0.5], [-0.8, 0.6]])
+    for step in range(5):
+        samples = memory_samples(task, 300, seed=10 + step)
+        told = learner.tell(samples)
+        expected = scheduled_epsilon(0.8, 0.2, 3, step)
+        assert told["epsilon"] == pytest.approx(expected, rel=1e-15)
+        assert expected == pytest.approx(0.8 * 0.25 ** min(step / 3, 1.0))
+        proposals = learner.ask(queries, np.random.default_rng(step))
+        assert proposals.diagnostics["kl_error_max"] < 1e-6
+        assert proposals.diagnostics["kl_max"] <= expected + 1e-6
+        constant = npss.make_learner("memory", task, epsilon=expected)
+        constant.tell(samples)
+        again = constant.ask(queries, np.random.default_rng(step))
+        np.testing.assert_array_equal(proposals.means, again.means)
+        np.testing.assert_array_equal(proposals.covariances, again.covariances)
+        if step == 1:
+            restored = npss.make_learner("memory", task, **options)
+            restored.load_state_dict(learner.state_dict())
+    restored_steps = []
+    for step in range(2, 5):
+        restored_steps.append(restored.tell(memory_samples(task, 300, seed=10 + step))["epsilon"])
+    assert restored_steps == [scheduled_epsilon(0.8, 0.2, 3, k) for k in range(2, 5)]
+
+
+@pytest.mark.parametrize(("key", "value", "words"), [
+    ("epsilon_final", -0.1, ">= 0 and finite"), ("epsilon_final", float("inf"), "finite"),
+    ("epsilon_decay_iterations", 0, ">= 1"),
+])
+def test_memory_bound_schedule_is_validated(key: str, value: float, words: str) -> None:
+    with pytest.raises(ValueError, match=f"learner.{key} must be .*{words}"):
+        npss.make_learner("memory", npss.make_task("quadratic"), **{key: value})

@@ -32,8 +32,10 @@ from npss.fitting.local_fit import (
     LocalFitConfig,
     MemoryArrays,
 )
+from npss.learners.base import Timer
 from npss.learners.local import LocallyWeightedLearner
-from npss.samples import Array
+from npss.samples import Array, Samples
+from npss.weighting.global_weighting import scheduled_epsilon
 from npss.weighting.local_duals import (
     LocalDualConfig,
     LocalDualSolution,
@@ -90,11 +92,13 @@ class MemoryConfig(LocalityConfig, LocalDualConfig, LocalFitConfig):
 
 
 def local_weights(
-    memory: MemoryArrays, locality: Locality, config: MemoryConfig, start: Array | None = None
+    memory: MemoryArrays, locality: Locality, config: MemoryConfig, start: Array | None = None,
+    epsilon: float | None = None,
 ) -> LocalDualSolution:
-    """Alg. 2 weighting step after the locality: the local duals (from ``start`` per query, or
-    cold), or p = q for degenerate returns (docs/algorithms.md#sec-9 item 13)."""
-    epsilon = capped_epsilon(config.epsilon, locality.ess)
+    """Alg. 2 weighting step after the locality: the local duals with the KL bound ``epsilon``
+    (None: ``config.epsilon``) capped per query, from ``start`` per query or cold; or p = q for
+    degenerate returns (docs/algorithms.md#sec-9 item 13)."""
+    epsilon = capped_epsilon(config.epsilon if epsilon is None else epsilon, locality.ess)
     if memory.degenerate:
         return reference_solution(
             locality.q, locality.ess, epsilon, config.eta_max, memory.features.shape[1]
@@ -114,15 +118,17 @@ class Seeds:
 
 
 def solve_seeds(
-    memory: MemoryArrays, queries: Array, config: MemoryConfig, min_ess: float
+    memory: MemoryArrays, queries: Array, config: MemoryConfig, min_ess: float,
+    epsilon: float | None = None,
 ) -> Seeds | None:
-    """The duals of every ``config.dual_seed_stride``-th query of the ask from eta0, nu = 0
-    (None: no warm starts, for stride <= 1, degenerate returns or a single query)."""
+    """The duals of every ``config.dual_seed_stride``-th query of the ask from eta0, nu = 0, with
+    the bound ``epsilon`` (None: ``config.epsilon``) (None: no warm starts, for stride <= 1,
+    degenerate returns or a single query)."""
     rows = seed_rows(queries.shape[0], config.dual_seed_stride)
     if rows.size == 0 or memory.degenerate:
         return None
     locality = adaptive_locality(queries[rows], memory.contexts, config, min_ess)
-    return Seeds(queries[rows], local_weights(memory, locality, config))
+    return Seeds(queries[rows], local_weights(memory, locality, config, epsilon=epsilon))
 
 
 def weighting_record(locality: Locality, dual: LocalDualSolution) -> dict[str, Array]:
@@ -156,30 +162,59 @@ def weighting_diagnostics(r: dict[str, Array], degenerate: bool) -> dict[str, fl
     }
 
 
+#: The memory learner's defaults on both hole-reaching tasks (``MemoryLearner.task_defaults``).
+HOLE_DEFAULTS: dict[str, Any] = {"epsilon": 1.0, "epsilon_final": 0.15}
+
+
 class MemoryLearner(LocallyWeightedLearner):
     """Alg. 2: per query, locality, local dual in (eta, nu), local Gaussian regression (squares of
     the context by default, ``MemoryConfig.local_features``) with CECER."""
 
     name: ClassVar[str] = "memory"
     Config: ClassVar[type] = MemoryConfig
+    #: On both hole-reaching tasks every local KL bound falls from 1.0 to 0.15 over 500 weighting
+    #: steps (docs/ablations.md#sec-20), as the hybrid's global bound does there. Measured, trials
+    #: 0 and 1 x 500 iterations against the generic defaults (a constant 0.5): on ``hole``
+    #: exploratory collisions (last 10 iterations) 0.107 / 0.102 against 0.206 / 0.227, held-out
+    #: collisions 0 / 0 against 0.03 / 0.01, held-out return -0.008 / -0.0035 against -3.0 / -1.0,
+    #: held-out distance 0.049 / 0.033 m against 0.031 / 0.038 m (0.098 / 0.103 m against 0.209 /
+    #: 0.213 m at iteration 150). A bound falling from 0.5 instead stalled the means (0.085 /
+    #: 0.104 m). Not on cart-pole, whose 100 iterations keep the generic constant bound.
+    task_defaults: ClassVar[dict[str, dict[str, Any]]] = {
+        "hole": HOLE_DEFAULTS, "hole_toolbox": HOLE_DEFAULTS,
+    }
     diagnostic_keys: ClassVar[tuple[str, ...]] = (
-        LOCALITY_DIAGNOSTICS + WEIGHTING_DIAGNOSTICS + FIT_DIAGNOSTICS + ("generation_size",)
+        LOCALITY_DIAGNOSTICS + WEIGHTING_DIAGNOSTICS + FIT_DIAGNOSTICS
+        + ("generation_size", "epsilon")
     )
     weighting_phase: ClassVar[str] = "t_weighting"
 
     def __init__(self, task: Any, config: MemoryConfig | None = None) -> None:
         super().__init__(task, config)
         self.seeds: Seeds | None = None
+        #: Weighting steps so far (one per tell) and the local bound of the current one
+        #: (``MemoryConfig.epsilon_final``: it falls from ``epsilon`` over the run).
+        self.weighting_steps = 0
+        self.epsilon = float(self.config.epsilon)
+
+    def _weigh_globally(self, samples: Samples, timer: Timer) -> dict[str, float]:
+        """No global weights: only the step of the local bound's schedule (the ``epsilon`` of
+        every ask until the next tell, logged as ``epsilon``)."""
+        cfg = self.config
+        self.epsilon = scheduled_epsilon(cfg.epsilon, cfg.epsilon_final,
+                                         cfg.epsilon_decay_iterations, self.weighting_steps)
+        self.weighting_steps += 1
+        return {"epsilon": self.epsilon}
 
     def _prepare_queries(self, queries: Array, min_ess: float) -> None:
         """Solve the seed queries of this ask, the warm starts of all its duals."""
-        self.seeds = solve_seeds(self.memory, queries, self.config, min_ess)
+        self.seeds = solve_seeds(self.memory, queries, self.config, min_ess, self.epsilon)
 
     def _fit_weights(self, locality: Locality) -> tuple[Array, dict[str, Array]]:
         start = None
         if self.seeds is not None:
             start = warm_starts(locality.queries, self.seeds.queries, self.seeds.solution)
-        dual = local_weights(self.memory, locality, self.config, start)
+        dual = local_weights(self.memory, locality, self.config, start, self.epsilon)
         return dual.weights, weighting_record(locality, dual)
 
     def _weighting_diagnostics(self, records: dict[str, Array]) -> dict[str, float]:
@@ -187,3 +222,17 @@ class MemoryLearner(LocallyWeightedLearner):
         seeds = self.seeds.solution.iterations if self.seeds is not None else np.zeros(1)
         return {**weighting_diagnostics(records, self.memory.degenerate),
                 "dual_seed_iters_mean": float(seeds.mean())}
+
+    def state_dict(self) -> dict[str, Any]:
+        """The generation marker and the step of the local bound's schedule."""
+        return {**super().state_dict(), "weighting_steps": float(self.weighting_steps)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what ``state_dict`` returned (a checkpoint without the step, written before
+        the bound could fall, keeps the step at 0)."""
+        super().load_state_dict(state)
+        self.weighting_steps = int(state.get("weighting_steps", 0))
+        cfg = self.config
+        self.epsilon = scheduled_epsilon(cfg.epsilon, cfg.epsilon_final,
+                                         cfg.epsilon_decay_iterations,
+                                         max(self.weighting_steps - 1, 0))

@@ -38,7 +38,17 @@ class LocalDualConfig:
 
     epsilon: float = 1.0
     """Local KL bound eps (capped per query at 1/2 log ESS_q). Default (not from the paper):
-    measured ESS_p median 48 at eps = 1 (docs/algorithms.md#sec-10, range 0.5-1.5)."""
+    measured ESS_p median 48 at eps = 1 (docs/algorithms.md#sec-10, range 0.5-1.5). With
+    ``epsilon_final`` > 0 it is the bound of the first weighting step only."""
+    epsilon_final: float = 0.0
+    """The local KL bound after ``epsilon_decay_iterations`` weighting steps (one per ``tell``):
+    every query's bound falls geometrically from ``epsilon`` to it and then stays, as the global
+    dual's (``npss.weighting.global_weighting.scheduled_epsilon``), before the per-query cap; 0
+    keeps ``epsilon`` constant, as in the paper. Default (not from the paper): 0; the memory
+    learner's hole defaults use it (``npss.learners.memory``, docs/ablations.md#sec-20)."""
+    epsilon_decay_iterations: int = 500
+    """The weighting steps over which the local bound falls from ``epsilon`` to
+    ``epsilon_final``; default 500, the length of the paper's hole schedules."""
     eta0: float = 1.0
     """Start value of eta of the seed queries (every query if ``dual_seed_stride`` <= 1), every
     iteration. Default (not from the paper): eta is O(1) on standardised returns
@@ -107,7 +117,10 @@ class LocalDualConfig:
             )
         if int(self.dual_seed_stride) < 0:
             raise ValueError(f"learner.dual_seed_stride must be >= 0, got {self.dual_seed_stride}")
-        for key in ("newton_max_iter", "max_backtracks"):
+        if not 0.0 <= float(self.epsilon_final) < np.inf:
+            raise ValueError("learner.epsilon_final must be >= 0 and finite (0: a constant "
+                             f"epsilon), got {self.epsilon_final}")
+        for key in ("newton_max_iter", "max_backtracks", "epsilon_decay_iterations"):
             if int(getattr(self, key)) < 1:
                 raise ValueError(f"learner.{key} must be >= 1, got {getattr(self, key)}")
         if int(self.dual_threads) < 0:
