@@ -56,7 +56,8 @@ class LocallyWeightedLearner(Learner):
         return {**self._weigh_globally(samples, timer), **diagnostics}
 
     def _weigh_globally(self, samples: Samples, timer: Timer) -> dict[str, float]:
-        """The once-per-iteration weighting step (none for the memory-based learner)."""
+        """The once-per-iteration step of ``tell``: the hybrid's global dual; the memory-based
+        learner only moves its local bound's schedule on (its weighting is per query, in ask)."""
         return {}
 
     def _prepare_queries(self, queries: Array, min_ess: float) -> None:  # noqa: B027
