@@ -43,6 +43,8 @@ learner_options:
   moment_weight_floor: 1.0e-30
   fit_threads: 1
   epsilon: 0.5
+  epsilon_final: 0.0
+  epsilon_decay_iterations: 500
   eta0: 1.0
   dual_seed_stride: 8
   eta_min: 1.0e-06
