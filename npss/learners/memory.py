@@ -179,7 +179,10 @@ class MemoryLearner(LocallyWeightedLearner):
     #: collisions 0 / 0 against 0.03 / 0.01, held-out return -0.008 / -0.0035 against -3.0 / -1.0,
     #: held-out distance 0.049 / 0.033 m against 0.031 / 0.038 m (0.098 / 0.103 m against 0.209 /
     #: 0.213 m at iteration 150). A bound falling from 0.5 instead stalled the means (0.085 /
-    #: 0.104 m). Not on cart-pole, whose 100 iterations keep the generic constant bound.
+    #: 0.104 m). The 5-trial studies (results/): on ``hole`` exploratory collisions 0.092
+    #: against 0.220, held-out collisions 0.008 against 0.030, held-out distance 0.0372 m
+    #: against 0.0426 m; on ``hole_toolbox`` 0.107 against 0.202, 0.008 against 0.034, 0.063 m
+    #: against 0.079 m. Not on cart-pole, whose 100 iterations keep the generic constant bound.
     task_defaults: ClassVar[dict[str, dict[str, Any]]] = {
         "hole": HOLE_DEFAULTS, "hole_toolbox": HOLE_DEFAULTS,
     }
