@@ -195,17 +195,20 @@ class MemoryLearner(LocallyWeightedLearner):
     def __init__(self, task: Any, config: MemoryConfig | None = None) -> None:
         super().__init__(task, config)
         self.seeds: Seeds | None = None
-        #: Weighting steps so far (one per tell) and the local bound of the current one
-        #: (``MemoryConfig.epsilon_final``: it falls from ``epsilon`` over the run).
+        #: Weighting steps so far, one per tell; the local bound follows from it (``epsilon``).
         self.weighting_steps = 0
-        self.epsilon = float(self.config.epsilon)
+
+    @property
+    def epsilon(self) -> float:
+        """The local KL bound of every ask until the next tell: that of weighting step
+        ``weighting_steps - 1`` (``MemoryConfig.epsilon_final``: it falls from ``epsilon``)."""
+        cfg = self.config
+        return scheduled_epsilon(cfg.epsilon, cfg.epsilon_final, cfg.epsilon_decay_iterations,
+                                 max(self.weighting_steps - 1, 0))
 
     def _weigh_globally(self, samples: Samples, timer: Timer) -> dict[str, float]:
-        """No global weights: only the step of the local bound's schedule (the ``epsilon`` of
-        every ask until the next tell, logged as ``epsilon``)."""
-        cfg = self.config
-        self.epsilon = scheduled_epsilon(cfg.epsilon, cfg.epsilon_final,
-                                         cfg.epsilon_decay_iterations, self.weighting_steps)
+        """No global weights: only the next step of the local bound's schedule (logged as
+        ``epsilon``)."""
         self.weighting_steps += 1
         return {"epsilon": self.epsilon}
 
@@ -235,7 +238,3 @@ class MemoryLearner(LocallyWeightedLearner):
         the bound could fall, keeps the step at 0)."""
         super().load_state_dict(state)
         self.weighting_steps = int(state.get("weighting_steps", 0))
-        cfg = self.config
-        self.epsilon = scheduled_epsilon(cfg.epsilon, cfg.epsilon_final,
-                                         cfg.epsilon_decay_iterations,
-                                         max(self.weighting_steps - 1, 0))
