@@ -129,8 +129,38 @@ def _describe(error: BaseException) -> str:
     if isinstance(error, ConfigCompositionException) and error.__cause__ is not None:
         cause = error.__cause__
     if isinstance(cause, OmegaConfBaseException):
+        if isinstance(cause, ConfigKeyError | ConfigAttributeError) and cause.full_key:
+            return unknown_key(str(cause.full_key), getattr(cause, "parent_node", None))
         message = _first_line(cause.msg or type(cause).__name__)
-        if isinstance(cause, ConfigKeyError | ConfigAttributeError):
-            message += " (check the spelling; npss-run --cfg job lists every key)"
         return f"{cause.full_key}: {message}" if cause.full_key else message
     return _first_line(str(error)) or type(error).__name__
+
+
+#: Keys a misspelt key is never matched against: Hydra's own and a group's ``name``.
+HIDDEN_KEYS = frozenset({"hydra", "name"})
+#: A group with at most this many keys has them all listed when none is close to a misspelt key.
+LISTED_KEYS = 16
+
+
+def unknown_key(full_key: str, parent: Any) -> str:
+    """One line for a key the schema does not have: the group it was looked for in (e.g.
+    ``learner=memory``), the closest existing keys (difflib), or all of them when few and none is
+    close, and where to see every key."""
+    import difflib
+
+    prefix, _, key = full_key.rpartition(".")
+    keys = sorted(str(k) for k in parent if k not in HIDDEN_KEYS) if hasattr(parent, "keys") else []
+    name = parent.get("name") if prefix and hasattr(parent, "get") else None
+    where = f" for {prefix}={name}" if name else (f" in {prefix}" if prefix else "")
+
+    def dotted(names: list[str]) -> list[str]:
+        return [f"{prefix}.{k}" if prefix else k for k in names]
+
+    close = difflib.get_close_matches(key, keys, n=3, cutoff=0.6)
+    if close:
+        hint = "; did you mean " + " or ".join(dotted(close)) + "?"
+    elif keys and len(keys) <= LISTED_KEYS:
+        hint = "; allowed: " + ", ".join(dotted(keys))
+    else:
+        hint = ""
+    return f"{full_key}: no such key{where}{hint} (npss-run --cfg job lists every key)"

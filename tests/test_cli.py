@@ -100,6 +100,28 @@ def test_bad_configs_are_rejected_naming_the_key(overrides: list[str], expected:
     assert "\n" not in message
 
 
+@pytest.mark.parametrize(
+    ("overrides", "expected"),
+    [
+        (["tiral=3"], "tiral: no such key; did you mean trials?"),
+        (["learner=memory", "learner.epsilonn=1"],
+         "learner.epsilonn: no such key for learner=memory; did you mean learner.epsilon "),
+        (["task=hole", "task.init_goal_stdd=0.1"],
+         "task.init_goal_stdd: no such key for task=hole; did you mean task.init_goal_std "),
+        (["schedule.qqq=1"], "schedule.qqq: no such key in schedule; allowed: "
+                             "schedule.eval_contexts, schedule.eval_every, schedule.initial,"),
+        (["learner=memory", "learner.cv_every=5"], "learner.cv_every: no such key for "
+                                                   "learner=memory (npss-run --cfg job"),
+    ],
+)
+def test_misspelt_keys_name_the_group_and_the_closest_keys(
+    overrides: list[str], expected: str
+) -> None:
+    with pytest.raises(ConfigError) as info:
+        compose_run_config(["learner=hybrid", "task=cartpole", *overrides])
+    assert str(info.value).startswith(expected), str(info.value)
+
+
 def test_cli_bad_config_exits_2_with_one_line_and_no_folder(tmp_path: Path) -> None:
     result = npss_run("learner.epsilon=-1", "schedule=smoke", cwd=tmp_path)
     assert result.returncode == 2

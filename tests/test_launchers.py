@@ -50,7 +50,7 @@ def assert_same(jobs: dict[str, pd.DataFrame], basic: dict[str, pd.DataFrame]) -
 
 def require(module: str, extra: str) -> None:
     if importlib.util.find_spec(module) is None:
-        pytest.skip(f"the {extra} extra is not installed (pip install 'npss[{extra}]')")
+        pytest.skip(f"the {extra} extra is not installed (pip install -e '.[{extra}]')")
 
 
 @pytest.mark.slow

@@ -72,7 +72,7 @@ def test_a_bad_objective_stops_the_cli_before_any_folder(tmp_path: Path) -> None
 
 
 @pytest.mark.skipif(importlib.util.find_spec("hydra_plugins.hydra_optuna_sweeper") is None,
-                    reason="the optuna extra is not installed (pip install 'npss[optuna]')")
+                    reason="the optuna extra is not installed (pip install -e '.[optuna]')")
 def test_the_tpe_preset_is_reproducible(tmp_path: Path) -> None:
     results = []
     for attempt in ("a", "b"):

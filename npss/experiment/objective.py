@@ -7,7 +7,7 @@ script): one number computed from the run's ``iterations.csv`` after it finished
 | ``mean_eval_return``   | held-out return averaged over the evaluated iterations >= 1 | maximize  |
 |                        | (the area under the held-out curve: rewards learning fast) |           |
 | ``final_return``       | average exploratory return at the last iteration           | maximize  |
-| ``final_eval_distance`` | hole reaching: the policy mean's final tip distance (m)   | minimize  |
+| ``final_eval_distance`` | held-out distance: hole reaching (tip, m), quadratic     | minimize  |
 | ``final_eval_success`` | hole reaching: the policy mean's held-out success rate     | maximize  |
 
 The default is ``final_eval_return``. The value and its direction are also written to the run

@@ -1,6 +1,6 @@
 # A Ray instance started for the sweep on this machine, on loopback only, e.g.
 #   npss-run -m hydra/launcher=ray_local hydra.launcher.ray.init.num_cpus=2 learner=eager,memory
-# Needs the ray extra: pip install "npss[ray]".
+# Needs the ray extra: pip install -e ".[ray]".
 defaults:
   - ray
 ray:

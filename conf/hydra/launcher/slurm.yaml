@@ -2,7 +2,7 @@
 #   npss-run -m hydra/launcher=slurm hydra.launcher.partition=cpu hydra.launcher.timeout_min=600 \
 #       learner=eager,memory,hybrid,creps task=hole
 # cpus_per_task CPUs each; set jobs= to the same number to run a job's trials in parallel.
-# Needs the slurm extra: pip install "npss[slurm]".
+# Needs the slurm extra: pip install -e ".[slurm]".
 defaults:
   - submitit_slurm
 partition: null

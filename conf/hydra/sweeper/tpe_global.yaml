@@ -1,7 +1,7 @@
 # @package hydra.sweeper
 # Optuna's TPE sampler with a fixed seed for the learners with one global dual (eager, creps):
 # the KL bound.
-# Needs the optional extra: pip install "npss[optuna]".
+# Needs the optional extra: pip install -e ".[optuna]".
 #   npss-run -m hydra/sweeper=tpe_global hydra.sweeper.n_trials=6 learner=creps task=cartpole schedule=smoke
 defaults:
   - optuna
