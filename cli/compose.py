@@ -71,8 +71,12 @@ def compose_run_config(overrides: list[str], with_hydra: bool = False) -> Any:
     GlobalHydra.instance().clear()
     try:
         with initialize_config_module(config_module="npss.conf", version_base="1.3"):
-            cfg = compose(config_name="config", overrides=overrides,
-                          return_hydra_config=with_hydra)
+            try:
+                cfg = compose(config_name="config", overrides=overrides,
+                              return_hydra_config=with_hydra)
+            except (ValueError, TypeError) as error:  # e.g. an index into a list that is a word
+                culprit = _culprit(compose, overrides, with_hydra)
+                raise ConfigError(f"{culprit}: {error}" if culprit else str(error)) from None
         _check_booleans(cfg, overrides)
         config = from_hydra(_without_hydra(cfg) if with_hydra else cfg)
         check_objective(cfg.objective, task_class(config.task).detail_names)
@@ -83,6 +87,24 @@ def compose_run_config(overrides: list[str], with_hydra: bool = False) -> Any:
         raise ConfigError(str(error)) from None
     finally:
         GlobalHydra.instance().clear()
+
+
+def _culprit(compose: Any, overrides: list[str], with_hydra: bool) -> str | None:
+    """The override that makes ``compose`` raise a ValueError or TypeError (messages, e.g. from
+    OmegaConf's list indexing, that name no key): each dotted override is composed alone with
+    the top-level ones (the group choices such as ``task=hole``); None if none fails so."""
+    top = [o for o in overrides if "." not in key_value(o)[1]]
+    for override in overrides:
+        if override in top:
+            continue
+        try:
+            compose(config_name="config", overrides=[*top, override],
+                    return_hydra_config=with_hydra)
+        except (ValueError, TypeError):
+            return override
+        except Exception:  # noqa: BLE001, S112 - another error is not this one's culprit
+            continue
+    return None
 
 
 def _without_hydra(cfg: Any) -> Any:

@@ -122,6 +122,16 @@ def test_misspelt_keys_name_the_group_and_the_closest_keys(
     assert str(info.value).startswith(expected), str(info.value)
 
 
+@pytest.mark.parametrize("overrides", [["task=hole", "task.init_goals.foo=1"],
+                                       ["task.init_goals.foo=1", "task=hole"]])
+def test_an_override_that_fails_without_a_key_is_named(overrides: list[str]) -> None:
+    """OmegaConf's list indexing fails with a bare ValueError; the line names the override."""
+    with pytest.raises(ConfigError) as info:
+        compose_run_config(overrides)
+    assert str(info.value).startswith("task.init_goals.foo=1: "), str(info.value)
+    assert "\n" not in str(info.value)
+
+
 def test_cli_bad_config_exits_2_with_one_line_and_no_folder(tmp_path: Path) -> None:
     result = npss_run("learner.epsilon=-1", "schedule=smoke", cwd=tmp_path)
     assert result.returncode == 2
