@@ -173,7 +173,7 @@ def truncation_table(task, memory: Samples, truncations=(5.0, 10.0, 20.0, 30.0),
                             task.context_high)
     locality = adaptive_locality(queries, arrays.contexts,
                                  learner.config, learner.config.min_ess_q_per_dim * task.param_dim)
-    dual = local_weights(arrays, locality, learner.config)
+    dual = local_weights(arrays, locality, learner.config, learner.epsilon)
     lines = []
     for name, weights in (("q", locality.q), ("p", dual.weights)):
         logs = np.log(np.maximum(weights, 1e-320))

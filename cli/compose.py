@@ -81,6 +81,8 @@ def compose_run_config(overrides: list[str], with_hydra: bool = False) -> Any:
         config = from_hydra(_without_hydra(cfg) if with_hydra else cfg)
         check_objective(cfg.objective, task_class(config.task).detail_names)
         return (config, cfg) if with_hydra else config
+    except ConfigError:
+        raise
     except (HydraException, OmegaConfBaseException) as error:
         raise ConfigError(_describe(error)) from None
     except (ValueError, TypeError) as error:

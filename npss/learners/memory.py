@@ -92,13 +92,13 @@ class MemoryConfig(LocalityConfig, LocalDualConfig, LocalFitConfig):
 
 
 def local_weights(
-    memory: MemoryArrays, locality: Locality, config: MemoryConfig, start: Array | None = None,
-    epsilon: float | None = None,
+    memory: MemoryArrays, locality: Locality, config: MemoryConfig, epsilon: float,
+    start: Array | None = None,
 ) -> LocalDualSolution:
     """Alg. 2 weighting step after the locality: the local duals with the KL bound ``epsilon``
-    (None: ``config.epsilon``) capped per query, from ``start`` per query or cold; or p = q for
+    (``MemoryLearner.epsilon``) capped per query, from ``start`` per query or cold; or p = q for
     degenerate returns (docs/algorithms.md#sec-9 item 13)."""
-    epsilon = capped_epsilon(config.epsilon if epsilon is None else epsilon, locality.ess)
+    epsilon = capped_epsilon(epsilon, locality.ess)
     if memory.degenerate:
         return reference_solution(
             locality.q, locality.ess, epsilon, config.eta_max, memory.features.shape[1]
@@ -118,17 +118,16 @@ class Seeds:
 
 
 def solve_seeds(
-    memory: MemoryArrays, queries: Array, config: MemoryConfig, min_ess: float,
-    epsilon: float | None = None,
+    memory: MemoryArrays, queries: Array, config: MemoryConfig, min_ess: float, epsilon: float
 ) -> Seeds | None:
     """The duals of every ``config.dual_seed_stride``-th query of the ask from eta0, nu = 0, with
-    the bound ``epsilon`` (None: ``config.epsilon``) (None: no warm starts, for stride <= 1,
-    degenerate returns or a single query)."""
+    the bound ``epsilon`` (None: no warm starts, for stride <= 1, degenerate returns or a single
+    query)."""
     rows = seed_rows(queries.shape[0], config.dual_seed_stride)
     if rows.size == 0 or memory.degenerate:
         return None
     locality = adaptive_locality(queries[rows], memory.contexts, config, min_ess)
-    return Seeds(queries[rows], local_weights(memory, locality, config, epsilon=epsilon))
+    return Seeds(queries[rows], local_weights(memory, locality, config, epsilon))
 
 
 def weighting_record(locality: Locality, dual: LocalDualSolution) -> dict[str, Array]:
@@ -220,7 +219,7 @@ class MemoryLearner(LocallyWeightedLearner):
         start = None
         if self.seeds is not None:
             start = warm_starts(locality.queries, self.seeds.queries, self.seeds.solution)
-        dual = local_weights(self.memory, locality, self.config, start, self.epsilon)
+        dual = local_weights(self.memory, locality, self.config, self.epsilon, start)
         return dual.weights, weighting_record(locality, dual)
 
     def _weighting_diagnostics(self, records: dict[str, Array]) -> dict[str, float]:

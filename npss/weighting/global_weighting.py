@@ -172,8 +172,7 @@ class GlobalWeightingConfig:
                     "kl_tolerance"):
             if not float(getattr(self, key)) > 0:
                 raise bad(key, "> 0")
-        if not 0.0 <= float(self.epsilon_final) < np.inf:
-            raise bad("epsilon_final", ">= 0 and finite (0: a constant epsilon)")
+        check_epsilon_final(self.epsilon_final)
         for key in ("v_penalty", "feature_penalty", "cv_race_margin", "nystrom_jitter",
                     "nystrom_eigen_cut", "dual_ftol", "ess_factor"):
             if not float(getattr(self, key)) >= 0:
@@ -194,6 +193,14 @@ class GlobalWeightingConfig:
         low, high = (float(x) for x in self.eta_bounds)
         if not 0 < low < high:
             raise bad("eta_bounds", "[low, high] with 0 < low < high")
+
+
+def check_epsilon_final(value: float) -> None:
+    """The check of ``learner.epsilon_final`` that the global and the local bound's schedules
+    (``scheduled_epsilon``) share."""
+    if not 0.0 <= float(value) < np.inf:
+        raise ValueError("learner.epsilon_final must be >= 0 and finite (0: a constant "
+                         f"epsilon), got {value!r}")
 
 
 def scheduled_epsilon(epsilon: float, final: float, iterations: int, step: int) -> float:

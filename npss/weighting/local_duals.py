@@ -28,6 +28,7 @@ import numpy as np
 from npss.numerics import EXP_FLOOR, blas_threads, flush_tiny, packed_indices, packed_products
 from npss.preprocessing import RETURN_TRANSFORMS
 from npss.samples import Array
+from npss.weighting.global_weighting import check_epsilon_final
 from npss.weighting.locality import Locality, gaussian_coefficients, squared_distances
 
 
@@ -117,9 +118,7 @@ class LocalDualConfig:
             )
         if int(self.dual_seed_stride) < 0:
             raise ValueError(f"learner.dual_seed_stride must be >= 0, got {self.dual_seed_stride}")
-        if not 0.0 <= float(self.epsilon_final) < np.inf:
-            raise ValueError("learner.epsilon_final must be >= 0 and finite (0: a constant "
-                             f"epsilon), got {self.epsilon_final}")
+        check_epsilon_final(self.epsilon_final)
         for key in ("newton_max_iter", "max_backtracks", "epsilon_decay_iterations"):
             if int(getattr(self, key)) < 1:
                 raise ValueError(f"learner.{key} must be >= 1, got {getattr(self, key)}")
