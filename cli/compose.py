@@ -60,7 +60,7 @@ def compose_run_config(overrides: list[str], with_hydra: bool = False) -> Any:
 
     from npss.experiment.config import from_hydra
     from npss.experiment.objective import check_objective
-    from npss.registry import task_class
+    from npss.registry import make_learner, make_task, task_class
 
     if not with_hydra:
         overrides = [o for o in overrides if not o.lstrip("+~").startswith("hydra")]
@@ -80,6 +80,11 @@ def compose_run_config(overrides: list[str], with_hydra: bool = False) -> Any:
         _check_booleans(cfg, overrides)
         config = from_hydra(_without_hydra(cfg) if with_hydra else cfg)
         check_objective(cfg.objective, task_class(config.task).detail_names)
+        # Checks that need the task (e.g. one learner.bandwidth_scales value per context
+        # dimension) run when the learner is built for it: cheap (milliseconds), and before
+        # Hydra creates a run folder.
+        make_learner(config.learner, make_task(config.task, **config.task_options),
+                     **config.learner_options)
         return (config, cfg) if with_hydra else config
     except ConfigError:
         raise

@@ -48,11 +48,14 @@ def test_choosing_a_task_selects_its_paper_schedule() -> None:
 def test_a_learner_s_task_defaults_apply_under_the_user_s_options() -> None:
     from npss.learners.hybrid import HybridLearner
 
-    for task in ("hole", "hole_toolbox"):
-        assert HybridLearner.task_defaults[task] == {"local_features": "squares", "epsilon": 1.0,
-                                                     "epsilon_final": 0.15}
+    shared = {"local_features": "squares", "epsilon": 1.0, "epsilon_final": 0.15}
+    assert HybridLearner.task_defaults["hole_toolbox"] == shared
+    assert HybridLearner.task_defaults["hole"] == {**shared, "bandwidth_scales": (3.0, 0.65, 0.65)}
     hole = compose_run_config(["learner=hybrid", "task=hole"]).learner_options
     assert (hole["local_features"], hole["epsilon_final"]) == ("squares", 0.15)
+    assert hole["bandwidth_scales"] == [3.0, 0.65, 0.65]
+    toolbox = compose_run_config(["learner=hybrid", "task=hole_toolbox"]).learner_options
+    assert toolbox["bandwidth_scales"] is None
     cartpole = compose_run_config(["learner=hybrid", "task=cartpole"]).learner_options
     assert (cartpole["local_features"], cartpole["epsilon_final"]) == ("linear", 0.0)
     mine = compose_run_config(["learner=hybrid", "task=hole", "learner.local_features=linear"])
@@ -137,6 +140,19 @@ def test_cli_bad_config_exits_2_with_one_line_and_no_folder(tmp_path: Path) -> N
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "epsilon" in lines[0]
+    assert not (tmp_path / "results").exists()
+
+
+def test_cli_check_that_needs_the_task_exits_2_with_one_line_and_no_folder(
+    tmp_path: Path,
+) -> None:
+    """One bandwidth scale per context dimension: known only with the task (cart-pole has 2)."""
+    result = npss_run("learner=hybrid", "task=cartpole", "learner.bandwidth_scales=[3,1,1]",
+                      "schedule=smoke", cwd=tmp_path)
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert lines == ["npss-run: error: learner.bandwidth_scales must have one value per context "
+                     "dimension (2 for this task), got [3.0, 1.0, 1.0]"], result.stderr
     assert not (tmp_path / "results").exists()
 
 

@@ -15,6 +15,7 @@ from npss.weighting.locality import (
     Locality,
     LocalityConfig,
     adaptive_locality,
+    locality_coordinates,
     normalise_log_weights,
     reweight,
     squared_distances,
@@ -46,6 +47,25 @@ def test_fixed_bandwidth_matches_the_reference() -> None:
     np.testing.assert_allclose(result.q, np.exp(expected), rtol=1e-9, atol=1e-300)
     np.testing.assert_allclose(result.ess, 1.0 / np.sum(np.exp(expected) ** 2, axis=1))
     assert np.all(result.widenings == 0)
+
+
+def test_bandwidth_scales_give_the_anisotropic_kernel() -> None:
+    """In the coordinates of ``locality_coordinates`` the isotropic kernel with bandwidth h is
+    exp(-1/2 sum_k (c^_k - c^*_k)^2 / (h s_k)^2) on the box-normalised contexts c^."""
+    rng = np.random.default_rng(3)
+    low, high, scales = np.array([0.1, 0.5, 0.5]), np.array([0.4, 2.5, 1.5]), (3.0, 0.7, 0.7)
+    contexts = low + (high - low) * rng.uniform(size=(200, 3))
+    queries = low + (high - low) * rng.uniform(size=(7, 3))
+    normalised = (contexts - low) / (high - low)
+    np.testing.assert_array_equal(locality_coordinates(contexts, low, high), normalised)
+    config = LocalityConfig(bandwidth=0.15, adapt_bandwidth=False, bandwidth_scales=scales)
+    result = adaptive_locality(locality_coordinates(queries, low, high, scales),
+                               locality_coordinates(contexts, low, high, scales), config, 1e9)
+    h = 0.15 * np.asarray(scales)
+    log_w = -0.5 * np.sum(((queries[:, None] - low) / (high - low) - normalised[None]) ** 2
+                          / h**2, axis=2)
+    np.testing.assert_allclose(result.log_q, log_w - logsumexp(log_w, axis=1, keepdims=True),
+                               atol=1e-10)
 
 
 def test_huge_bandwidth_gives_uniform_q() -> None:

@@ -5,6 +5,7 @@ reference and robustness tests run for both learners."""
 
 from __future__ import annotations
 
+import re
 import time
 
 import numpy as np
@@ -41,16 +42,20 @@ def log_det(matrix: np.ndarray) -> float:
 
 
 def reference_policy(samples: Samples, task, query: np.ndarray, weights_of, gamma: float,
-                     target: str = "entropy", local_features: str = "linear"):
+                     target: str = "entropy", local_features: str = "linear",
+                     scales: np.ndarray | None = None):
     """One query, written out directly (docs/algorithms.md#sec-6.3 steps 1-6). Every sample is in
     the newest generation here (one tell), so the reference covariance averages all of them;
     ``target`` "covariance" aims at log det of that average minus 2 gamma, "entropy" at the
     q-weighted mean of the samples' own log dets minus 2 gamma. The regression is query-centred
     for linear features (the same slope and mean as the learner's c-bar-centred rows) and on
-    [1, c^ - c-bar, (c^ - c-bar)^2] for "squares"."""
+    [1, c^ - c-bar, (c^ - c-bar)^2] for "squares". With ``scales`` s the kernel is
+    exp(-1/2 sum_k (c^_k - c^*_k)^2 / (h s_k)^2), i.e. isotropic in the coordinates c^ / s, in
+    which the whole reference then works."""
     low, high = task.context_low, task.context_high
-    contexts = (samples.contexts - low) / (high - low)
-    c_star = (query - low) / (high - low)
+    scales = np.ones(len(low)) if scales is None else np.asarray(scales, dtype=float)
+    contexts = (samples.contexts - low) / (high - low) / scales
+    c_star = (query - low) / (high - low) / scales
     n, d = samples.thetas.shape
     h, distances = 0.15, cdist(c_star[None], contexts, "sqeuclidean")[0]
     for _ in range(6):
@@ -127,6 +132,48 @@ def test_matches_the_per_query_reference(name: str, target: str, local_features:
                                      local_features)
         np.testing.assert_allclose(proposals.means[j], mean, rtol=1e-5, atol=1e-5)
         np.testing.assert_allclose(proposals.covariances[j], cov, rtol=1e-4, atol=1e-7)
+
+
+@pytest.mark.parametrize("name", LOCAL_LEARNERS)
+def test_bandwidth_scales_match_the_per_query_reference(name: str) -> None:
+    """An anisotropic kernel (h * (2, 0.5) box units): the learner against the reference, and
+    scales of 1 against no scales, bit for bit."""
+    task = npss.make_task("quadratic", param_dim=5, context_dim=2)
+    samples = memory_samples(task, 400, seed=0)
+    scales = np.array([2.0, 0.5])
+    learner = make(name, task, bandwidth_scales=tuple(scales), local_features="squares",
+                   entropy_target="entropy")
+    learner.tell(samples)
+    queries = np.array([[0.0, 0.0], [0.9, -0.95], [-1.0, 1.0], [0.3, 0.7]])
+    proposals = learner.ask(queries, np.random.default_rng(1))
+    weights_of = (local_dual_weights(samples, learner.config.epsilon) if name == "memory"
+                  else hybrid_weights(learner))
+    for j, query in enumerate(queries):
+        mean, cov = reference_policy(samples, task, query, weights_of,
+                                     learner.config.gamma_per_dim * 5, "entropy", "squares",
+                                     scales)
+        np.testing.assert_allclose(proposals.means[j], mean, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(proposals.covariances[j], cov, rtol=1e-4, atol=1e-7)
+    isotropic = [make(name, task, bandwidth_scales=value) for value in (None, (1.0, 1.0))]
+    answers = []
+    for other in isotropic:
+        other.tell(samples)
+        answers.append(other.ask(queries, np.random.default_rng(1)))
+    np.testing.assert_array_equal(answers[0].means, answers[1].means)
+    np.testing.assert_array_equal(answers[0].covariances, answers[1].covariances)
+    assert not np.allclose(proposals.means, answers[0].means)
+
+
+@pytest.mark.parametrize(
+    ("value", "words"),
+    [((1.0,), "one value per context dimension (2 for this task)"),
+     ((1.0, 0.0), "finite values > 0"), ((1.0, float("inf")), "must be finite")],
+)
+@pytest.mark.parametrize("name", LOCAL_LEARNERS)
+def test_bandwidth_scales_are_validated(name: str, value: tuple, words: str) -> None:
+    task = npss.make_task("quadratic", param_dim=3, context_dim=2)
+    with pytest.raises(ValueError, match=rf"learner\.bandwidth_scales.*{re.escape(words)}"):
+        make(name, task, bandwidth_scales=value)
 
 
 @pytest.mark.parametrize("name", LOCAL_LEARNERS)

@@ -44,9 +44,9 @@ from npss.fitting.regression import (
     weighted_moments,
 )
 from npss.numerics import blas_threads, jittered_cholesky, pack, unpack
-from npss.preprocessing import box_normalise, linear_features, standardise_returns
+from npss.preprocessing import linear_features, standardise_returns
 from npss.samples import Array, Samples
-from npss.weighting.locality import Locality, adaptive_locality
+from npss.weighting.locality import Locality, adaptive_locality, locality_coordinates
 
 ENTROPY_REFERENCES = ("previous", "memory")
 ENTROPY_TARGETS = ("covariance", "entropy")
@@ -258,6 +258,7 @@ class LocalPolicies:
 def prepare_memory(
     samples: Samples, low: Array, high: Array, newest: int | None = None,
     log_dets: str | None = None, return_transform: str = "none", local_features: str = "linear",
+    bandwidth_scales: tuple[float, ...] | None = None,
 ) -> MemoryArrays:
     """The query-independent precomputation over the memory (cheap, done once per ``tell``):
     ``newest`` rows form the newest generation (None: all), ``log_dets`` also computes log det
@@ -265,7 +266,8 @@ def prepare_memory(
     "newest" generation (NaN elsewhere, rows the reference never reads); ``return_transform`` is
     applied to the returns before they are standardised
     (``npss.preprocessing.transform_returns``); ``local_features`` selects the regression inputs
-    (``LocalFitConfig.local_features``)."""
+    (``LocalFitConfig.local_features``); the contexts are in the locality's coordinates
+    (``npss.weighting.locality.locality_coordinates`` with ``bandwidth_scales``)."""
     n = len(samples)
     newest = n if newest is None else int(min(max(newest, 1), n))
     dets = None
@@ -274,7 +276,7 @@ def prepare_memory(
         dets = np.full(n, np.nan)
         sign, values = np.linalg.slogdet(samples.covariances[rows])
         dets[rows] = np.where(sign > 0, values, -np.inf)
-    contexts = box_normalise(samples.contexts, low, high)
+    contexts = locality_coordinates(samples.contexts, low, high, bandwidth_scales)
     features = linear_features(contexts)
     returns, degenerate = standardise_returns(samples.returns, return_transform)
     inputs = np.concatenate([np.ones((len(samples), 1)), regression_features(
@@ -583,5 +585,6 @@ def prepare_for_fit(
     memory = prepare_memory(samples, low, high, newest,
                             log_dets=reference_rows if config.entropy_target == "entropy" else None,
                             return_transform=getattr(config, "return_transform", "none"),
-                            local_features=config.local_features)
+                            local_features=config.local_features,
+                            bandwidth_scales=config.bandwidth_scales)
     return memory, {"generation_size": float(memory.newest)}

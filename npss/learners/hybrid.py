@@ -46,6 +46,10 @@ WEIGHTING_DIAGNOSTICS = ("kl_u_mean", "kl_u_max", "ess_u_min", "ess_u_median")
 #: The hybrid's defaults on both hole-reaching tasks (``HybridLearner.task_defaults``).
 HOLE_DEFAULTS: dict[str, Any] = {"local_features": "squares", "epsilon": 1.0,
                                  "epsilon_final": 0.15}
+#: On ``hole`` only, the locality kernel is 3x wider along the hole's width (context dimension
+#: 0, box units) and 0.65x along its position and depth, so that ESS_q stays that of the
+#: isotropic kernel (docs/ablations.md#sec-25).
+HOLE_BANDWIDTH_SCALES: tuple[float, ...] = (3.0, 0.65, 0.65)
 
 
 @dataclass(frozen=True)
@@ -90,8 +94,17 @@ class HybridLearner(LocallyWeightedLearner):
     #: the start at 1.0 moves the mean 4-5x faster early, at more collisions in mid-run (0.21
     #: against 0.17 of the exploration over a ``hole`` run). Not generic: on cart-pole squares and
     #: a falling bound bring the hybrid below 490 (485.4).
+    #: On ``hole`` the kernel is also anisotropic (``bandwidth_scales``, docs/ablations.md#sec-25):
+    #: the target moves with the hole's position and depth, hardly with its width, so a kernel
+    #: narrower along those two and wider along the width leaves the local regression less
+    #: misfit at the same ESS_q. Measured, trials 0 and 1 x 500 iterations against the isotropic
+    #: kernel: held-out distance 0.0122 / 0.0169 m against 0.0205 / 0.0241 m, exploratory
+    #: collisions (last 10 iterations) 0.100 / 0.098 against 0.105 / 0.111, held-out collisions
+    #: 0 / 0 in both. Not on ``hole_toolbox``, where the same kernel ended as close and with fewer
+    #: held-out successes (0.27 / 0.02 against 0.35 / 0.09).
     task_defaults: ClassVar[dict[str, dict[str, Any]]] = {
-        "hole": HOLE_DEFAULTS, "hole_toolbox": HOLE_DEFAULTS,
+        "hole": {**HOLE_DEFAULTS, "bandwidth_scales": HOLE_BANDWIDTH_SCALES},
+        "hole_toolbox": HOLE_DEFAULTS,
     }
     diagnostic_keys: ClassVar[tuple[str, ...]] = (
         GlobalWeighting.diagnostic_keys

@@ -32,9 +32,8 @@ from npss.fitting.local_fit import (
 )
 from npss.learners.base import Learner, Timer
 from npss.numerics import blas_threads
-from npss.preprocessing import box_normalise
 from npss.samples import Array, Samples
-from npss.weighting.locality import Locality
+from npss.weighting.locality import Locality, locality_coordinates
 
 
 class LocallyWeightedLearner(Learner):
@@ -47,6 +46,10 @@ class LocallyWeightedLearner(Learner):
 
     def __init__(self, task: Any, config: Any = None) -> None:
         super().__init__(task, config)
+        scales, dims = self.config.bandwidth_scales, len(self.task.context_low)
+        if scales is not None and len(scales) != dims:
+            raise ValueError(f"learner.bandwidth_scales must have one value per context "
+                             f"dimension ({dims} for this task), got {list(scales)}")
         self.memory: MemoryArrays | None = None
         self.generations = GenerationTracker()
 
@@ -77,7 +80,8 @@ class LocallyWeightedLearner(Learner):
         ``ask`` and ``predict_mean`` (a ValueError names ``caller`` if there is no context)."""
         if contexts.shape[0] == 0:
             raise ValueError(f"{self.name} learner: {caller} needs at least one context")
-        queries = box_normalise(contexts, self.task.context_low, self.task.context_high)
+        queries = locality_coordinates(contexts, self.task.context_low, self.task.context_high,
+                                       self.config.bandwidth_scales)
         return queries, self.config.min_ess_q_per_dim * self.task.param_dim
 
     def _ask(

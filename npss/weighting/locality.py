@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from npss.numerics import blas_threads, flush_tiny
+from npss.preprocessing import box_normalise
 from npss.samples import Array
 
 #: Smallest locality bandwidth (box units): below it every neighbourhood is one sample, and
@@ -55,6 +56,12 @@ class LocalityConfig:
     min_ess_q_per_dim: float = 4.0
     """Target ESS_q >= min_ess_q_per_dim * D (120 for D = 30). Default (not from the paper):
     enough neighbours for a D-dimensional covariance (docs/algorithms.md#sec-6.3)."""
+    bandwidth_scales: tuple[float, ...] | None = None
+    """Per-context-dimension factors of the kernel's width: along dimension k it is h *
+    bandwidth_scales[k] box units (``bandwidth``, its widening and ``bandwidth_max`` act on the
+    common factor h). None: 1 for every dimension, an isotropic kernel. Default (not from the
+    paper): None; the hole-reaching tasks set their own (the learners' ``task_defaults``,
+    docs/algorithms.md#sec-6.3)."""
 
     def __post_init__(self) -> None:
         for key in ("bandwidth", "bandwidth_max"):
@@ -65,6 +72,11 @@ class LocalityConfig:
             raise ValueError(f"learner.min_ess_q_per_dim must be > 0, got {self.min_ess_q_per_dim}")
         if not self.bandwidth_growth > 1:
             raise ValueError(f"learner.bandwidth_growth must be > 1, got {self.bandwidth_growth}")
+        if self.bandwidth_scales is not None and not (
+                len(self.bandwidth_scales) > 0
+                and all(0 < float(v) < np.inf for v in self.bandwidth_scales)):
+            raise ValueError("learner.bandwidth_scales must be a list of finite values > 0, one "
+                             f"per context dimension, or null; got {self.bandwidth_scales}")
         if int(self.bandwidth_max_widenings) < 0:
             raise ValueError(
                 f"learner.bandwidth_max_widenings must be >= 0, got {self.bandwidth_max_widenings}"
@@ -88,6 +100,18 @@ class Locality:
     widenings: np.ndarray
     queries: Array | None = None
     log_normaliser: Array | None = None
+
+
+def locality_coordinates(
+    contexts: Array, low: Array, high: Array, scales: tuple[float, ...] | None = None
+) -> Array:
+    """The coordinates in which the locality kernel is isotropic: the box-normalised contexts
+    c^ = (c - low) / (high - low) (n, d_c), divided per dimension by ``scales``
+    (``LocalityConfig.bandwidth_scales``; None: c^ itself)."""
+    normalised = box_normalise(contexts, low, high)
+    if scales is None:
+        return normalised
+    return normalised / np.asarray(scales, dtype=np.float64)
 
 
 def squared_distances(queries: Array, contexts: Array) -> Array:
