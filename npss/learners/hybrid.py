@@ -97,11 +97,12 @@ class HybridLearner(LocallyWeightedLearner):
     #: On ``hole`` the kernel is also anisotropic (``bandwidth_scales``, docs/ablations.md#sec-25):
     #: the target moves with the hole's position and depth, hardly with its width, so a kernel
     #: narrower along those two and wider along the width leaves the local regression less
-    #: misfit at the same ESS_q. Measured, trials 0 and 1 x 500 iterations against the isotropic
-    #: kernel: held-out distance 0.0122 / 0.0169 m against 0.0205 / 0.0241 m, exploratory
-    #: collisions (last 10 iterations) 0.100 / 0.098 against 0.105 / 0.111, held-out collisions
-    #: 0 / 0 in both. Not on ``hole_toolbox``, where the same kernel ended as close and with fewer
-    #: held-out successes (0.27 / 0.02 against 0.35 / 0.09).
+    #: misfit at the same ESS_q. Measured, 5 trials x 500 iterations against the isotropic
+    #: kernel (results/hole/): held-out distance 0.0143 m against 0.0201 m (closer in every
+    #: trial), exploratory collisions 0.096 against 0.100, held-out collisions 0.002 against
+    #: 0.004, held-out return -0.20 against -0.40. Not on ``hole_toolbox``, where the same kernel
+    #: ended as close, with fewer held-out successes (trials 0 and 1: 0.27 / 0.02 against 0.35 /
+    #: 0.09).
     task_defaults: ClassVar[dict[str, dict[str, Any]]] = {
         "hole": {**HOLE_DEFAULTS, "bandwidth_scales": HOLE_BANDWIDTH_SCALES},
         "hole_toolbox": HOLE_DEFAULTS,

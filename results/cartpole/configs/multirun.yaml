@@ -236,6 +236,7 @@ learner:
   bandwidth_max_widenings: 5
   bandwidth_max: 0.5
   min_ess_q_per_dim: 4.0
+  bandwidth_scales: null
 task:
   name: cartpole
   context_low:

@@ -103,6 +103,10 @@ learner_options:
   bandwidth_max_widenings: 5
   bandwidth_max: 0.5
   min_ess_q_per_dim: 4.0
+  bandwidth_scales:
+  - 3.0
+  - 0.65
+  - 0.65
 schedule:
   initial: 3000
   per_iteration: 600

@@ -236,6 +236,10 @@ learner:
   bandwidth_max_widenings: 5
   bandwidth_max: 0.5
   min_ess_q_per_dim: 4.0
+  bandwidth_scales:
+  - 3.0
+  - 0.65
+  - 0.65
 task:
   name: hole
   context_low:

@@ -89,6 +89,7 @@ learner_options:
   bandwidth_max_widenings: 5
   bandwidth_max: 0.5
   min_ess_q_per_dim: 4.0
+  bandwidth_scales: null
 schedule:
   initial: 3000
   per_iteration: 600
