@@ -114,13 +114,21 @@ def hybrid_weights(learner):
     return lambda q, contexts: q * d / np.sum(q * d)
 
 
-@pytest.mark.parametrize("local_features", ["linear", "squares"])
-@pytest.mark.parametrize("target", ["entropy", "covariance"])
+@pytest.mark.parametrize(
+    ("target", "local_features", "scales"),
+    [("entropy", "linear", None), ("entropy", "squares", None), ("covariance", "linear", None),
+     ("covariance", "squares", None), ("entropy", "squares", (2.0, 0.5))],
+)
 @pytest.mark.parametrize("name", LOCAL_LEARNERS)
-def test_matches_the_per_query_reference(name: str, target: str, local_features: str) -> None:
+def test_matches_the_per_query_reference(
+    name: str, target: str, local_features: str, scales: tuple | None
+) -> None:
+    """Every query against the reference written out; ``scales``: an anisotropic kernel of
+    h * (2, 0.5) box units (``bandwidth_scales``)."""
     task = npss.make_task("quadratic", param_dim=5, context_dim=2)
     samples = memory_samples(task, 400, seed=0)
-    learner = make(name, task, entropy_target=target, local_features=local_features)
+    learner = make(name, task, entropy_target=target, local_features=local_features,
+                   bandwidth_scales=scales)
     learner.tell(samples)
     queries = np.array([[0.0, 0.0], [0.9, -0.95], [-1.0, 1.0], [0.3, 0.7]])
     proposals = learner.ask(queries, np.random.default_rng(1))
@@ -129,39 +137,25 @@ def test_matches_the_per_query_reference(name: str, target: str, local_features:
     for j, query in enumerate(queries):
         gamma = learner.config.gamma_per_dim * 5
         mean, cov = reference_policy(samples, task, query, weights_of, gamma, target,
-                                     local_features)
+                                     local_features, scales)
         np.testing.assert_allclose(proposals.means[j], mean, rtol=1e-5, atol=1e-5)
         np.testing.assert_allclose(proposals.covariances[j], cov, rtol=1e-4, atol=1e-7)
 
 
 @pytest.mark.parametrize("name", LOCAL_LEARNERS)
-def test_bandwidth_scales_match_the_per_query_reference(name: str) -> None:
-    """An anisotropic kernel (h * (2, 0.5) box units): the learner against the reference, and
-    scales of 1 against no scales, bit for bit."""
+def test_bandwidth_scales_of_one_are_the_isotropic_kernel(name: str) -> None:
+    """Scales of 1 give the numbers of no scales, bit for bit; other scales change them."""
     task = npss.make_task("quadratic", param_dim=5, context_dim=2)
     samples = memory_samples(task, 400, seed=0)
-    scales = np.array([2.0, 0.5])
-    learner = make(name, task, bandwidth_scales=tuple(scales), local_features="squares",
-                   entropy_target="entropy")
-    learner.tell(samples)
     queries = np.array([[0.0, 0.0], [0.9, -0.95], [-1.0, 1.0], [0.3, 0.7]])
-    proposals = learner.ask(queries, np.random.default_rng(1))
-    weights_of = (local_dual_weights(samples, learner.config.epsilon) if name == "memory"
-                  else hybrid_weights(learner))
-    for j, query in enumerate(queries):
-        mean, cov = reference_policy(samples, task, query, weights_of,
-                                     learner.config.gamma_per_dim * 5, "entropy", "squares",
-                                     scales)
-        np.testing.assert_allclose(proposals.means[j], mean, rtol=1e-5, atol=1e-5)
-        np.testing.assert_allclose(proposals.covariances[j], cov, rtol=1e-4, atol=1e-7)
-    isotropic = [make(name, task, bandwidth_scales=value) for value in (None, (1.0, 1.0))]
     answers = []
-    for other in isotropic:
-        other.tell(samples)
-        answers.append(other.ask(queries, np.random.default_rng(1)))
+    for value in (None, (1.0, 1.0), (2.0, 0.5)):
+        learner = make(name, task, bandwidth_scales=value)
+        learner.tell(samples)
+        answers.append(learner.ask(queries, np.random.default_rng(1)))
     np.testing.assert_array_equal(answers[0].means, answers[1].means)
     np.testing.assert_array_equal(answers[0].covariances, answers[1].covariances)
-    assert not np.allclose(proposals.means, answers[0].means)
+    assert not np.allclose(answers[2].means, answers[0].means)
 
 
 @pytest.mark.parametrize(
