@@ -219,10 +219,11 @@ class LocalFitConfig:
 @dataclass(frozen=True)
 class MemoryArrays:
     """Query-independent arrays of the memory (computed in ``tell``): box-normalised contexts c^
-    (n, d_c), their mean c-bar (d_c,), dual features phi = c^ - c-bar (n, d_c), standardised
-    returns (n,) and whether they were degenerate, the regression design on x = [1, c^ - c-bar],
-    the stored covariances packed (n, D (D + 1) / 2), the size of the newest generation (the
-    last ``newest`` rows), and the stored covariances' log determinants (n,) (None unless the
+    (n, d_c; in the locality's coordinates, ``npss.weighting.locality.locality_coordinates``),
+    their mean c-bar (d_c,), dual features phi = c^ - c-bar (n, d_c), standardised returns (n,)
+    and whether they were degenerate, the regression design on x = [1, c^ - c-bar], the stored
+    covariances packed (n, D (D + 1) / 2), the size of the newest generation (the last
+    ``newest`` rows), and the stored covariances' log determinants (n,) (None unless the
     entropy target needs them; NaN on rows the entropy reference does not read)."""
 
     contexts: Array

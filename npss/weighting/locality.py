@@ -15,6 +15,10 @@ maximum), so they still get a normalised q. The
 bandwidth h_j adapts per query (docs/algorithms.md#sec-6.3): start at h0, widen by a factor while
 ESS_q,j is below its target (at most a few times, h <= h_max); only the rows that widen are
 renormalised.
+
+Here and in the local fits, "box-normalised" c^ means the locality's coordinates
+(``locality_coordinates``): (c - low) / (high - low), divided per dimension by
+``LocalityConfig.bandwidth_scales`` when it is set, so that one h is a per-dimension width.
 """
 
 from __future__ import annotations
