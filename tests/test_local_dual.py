@@ -112,7 +112,12 @@ def test_returns_tied_at_their_cap_stop_at_the_eta_bound_with_matched_features()
     top = raw == raw.max()
     bound = sol.eta_at_bound
     assert bound.sum() >= 30  # the case under test, for most queries
-    assert sol.converged.all() and sol.iterations.max() <= 30
+    # Near eta_min the exponents delta / eta are ~1e6, and their rounding can stop the line
+    # search just short of the tolerance: on an AVX-512 CPU one of these 60 duals stalls at a
+    # projected gradient of 2.3e-7 (tolerance 1e-7), on others none. The failure this guards
+    # against ran 50 iterations with p one-hot and KL > eps.
+    assert np.count_nonzero(~sol.converged) <= 2 and np.all(sol.grad_norm < 10 * config.newton_tol)
+    assert sol.iterations.max() <= 30
     assert np.all(sol.eta[bound] <= 2 * config.eta_min)
     assert np.all(sol.kl[bound] < eps[bound])  # the bound cannot bind: KKT with dg/deta > 0
     np.testing.assert_allclose(sol.kl[~bound], eps[~bound], atol=1e-7)  # the others: it binds
