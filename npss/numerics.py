@@ -9,6 +9,7 @@ arrays, and is batched over a leading axis where that makes sense.
 from __future__ import annotations
 
 import functools
+import os
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
 
@@ -31,6 +32,23 @@ def blas_threads(count: int | None) -> AbstractContextManager:
     if _CONTROLLER is None:
         _CONTROLLER = ThreadpoolController()
     return _CONTROLLER.limit(limits=int(count) if count else None, user_api="blas")
+
+
+def available_threads() -> int:
+    """The threads this process may keep busy (>= 1), for ``learner.query_threads`` = 0: the
+    smallest thread count of the loaded BLAS libraries (threadpoolctl), capped by the CPUs the
+    process may run on. OpenBLAS starts with one thread per core, or with OMP_NUM_THREADS /
+    OPENBLAS_NUM_THREADS where they are set; Hydra's joblib launcher (loky sets them to cores //
+    jobs in each worker) and ``jobs`` > 1 (``threadpool_limits`` in each worker) give the workers
+    of a parallel study their share of the cores. Measured on the 2-core machine: 2 in a lone
+    process, 1 in each of two loky workers. Call it outside ``blas_threads``, whose limit it
+    would read."""
+    global _CONTROLLER
+    if _CONTROLLER is None:
+        _CONTROLLER = ThreadpoolController()
+    counts = [int(lib.num_threads) for lib in _CONTROLLER.select(user_api="blas").lib_controllers]
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, min([*counts, int(cores or 1)]))
 
 
 @dataclass(frozen=True)

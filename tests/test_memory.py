@@ -299,6 +299,19 @@ def test_query_threads_need_one_blas_thread_per_chunk(name: str, key: str) -> No
         npss.make_learner(name, task, query_threads=2, **{key: 2})
 
 
+@pytest.mark.parametrize("name", LOCAL_LEARNERS)
+def test_query_threads_zero_uses_the_threads_the_process_may_use(name: str, monkeypatch) -> None:
+    """query_threads = 0 resolves, when the learner is made, to ``available_threads`` (what the
+    process may keep busy), and to 1 where a chunk's own BLAS calls may use several threads."""
+    import npss.learners.local as local
+
+    task = npss.make_task("quadratic")
+    monkeypatch.setattr(local, "available_threads", lambda: 3)
+    assert npss.make_learner(name, task).config.query_threads == 3
+    assert npss.make_learner(name, task, query_threads=0, fit_threads=2).config.query_threads == 1
+    assert npss.make_learner(name, task, query_threads=2).config.query_threads == 2
+
+
 def assert_proper(proposals) -> None:
     assert np.all(np.isfinite(proposals.thetas)) and np.all(np.isfinite(proposals.covariances))
     np.linalg.cholesky(proposals.covariances)
@@ -365,7 +378,7 @@ def test_memory_one_point_neighbourhood_is_flagged() -> None:
 
 @pytest.mark.parametrize(
     ("key", "value"),
-    [("epsilon", -1.0), ("gamma_per_dim", -0.1), ("query_chunk", 0), ("query_threads", 0),
+    [("epsilon", -1.0), ("gamma_per_dim", -0.1), ("query_chunk", 0), ("query_threads", -1),
      ("bandwidth", 0.0), ("ridge_scale", -1.0)],
 )
 def test_config_validation_names_the_key(key: str, value: float) -> None:

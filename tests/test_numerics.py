@@ -107,3 +107,18 @@ def test_flush_tiny_zeroes_subnormals_in_place():
     out = flush_tiny(w)
     assert out is w
     assert w.tolist() == [1.0, 0.0, 1e-299, 0.0]
+
+
+def test_available_threads_reads_the_blas_limit_in_effect():
+    """The threads a process may use: the BLAS's count, capped by its CPUs; 1 under a limit of
+    one thread (as in a worker of a parallel study)."""
+    import os
+
+    from threadpoolctl import threadpool_limits
+
+    from npss.numerics import available_threads
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    assert 1 <= available_threads() <= cores
+    with threadpool_limits(1, user_api="blas"):
+        assert available_threads() == 1

@@ -106,13 +106,17 @@ class LocalFitConfig:
     numbers beyond the dual's tolerance (the Newton iterations of a chunk's rows share their
     matrix products: the memory learner's thetas moved by 1e-8 in that ask, the hybrid's not at
     all)."""
-    query_threads: int = 1
-    """Threads that process the query chunks at once (1: one chunk after the other). numpy and
-    LAPACK release the GIL, so on a machine with idle cores the chunks run in parallel, with the
-    same numbers as one after the other; each chunk's BLAS calls stay on one thread
-    (``fit_threads`` and the memory learner's ``dual_threads`` must then be 1). Default (not from
-    the paper): 1, because parallel trials (a Hydra multirun on a few cores) already keep every
-    core busy (docs/algorithms.md#sec-8.2)."""
+    query_threads: int = 0
+    """Threads that process the query chunks at once (1: one chunk after the other; 0: as many
+    as the process may keep busy, ``npss.numerics.available_threads``, resolved when the learner
+    is made). numpy and LAPACK release the GIL, so on a machine with idle cores the chunks run in
+    parallel, with the same numbers as one after the other; each chunk's BLAS calls stay on one
+    thread (``fit_threads`` and the memory learner's ``dual_threads`` must then be 1; with
+    another value 0 means 1). Default (not from the paper): 0. A lone run on the idle 2-core
+    machine then uses both cores (hole, iterations 11-30 of a fresh trial: memory 0.160 s median
+    against 0.217 s on one thread, hybrid 0.173 s mean against 0.215 s), and the jobs of a
+    parallel study, whose workers Hydra's joblib launcher and ``jobs`` > 1 limit to their share
+    of the cores, stay on one thread each (docs/algorithms.md#sec-8.2)."""
     jitter_scale: float = 1e-10
     """Jitter delta = jitter_scale * tr(Sigma_old) / D, only if the Cholesky of Sigma_old(c*) fails.
     Default (not from the paper), docs/algorithms.md#sec-9 item 7 (Sigma* is jittered by
@@ -185,9 +189,12 @@ class LocalFitConfig:
         for key in ("ridge_scale", "jitter_scale", "psd_tolerance", "moment_weight_floor"):
             if not float(getattr(self, key)) >= 0:
                 raise ValueError(f"learner.{key} must be >= 0, got {getattr(self, key)}")
-        for key in ("query_chunk", "query_threads", "cecer_bisection_steps"):
+        for key in ("query_chunk", "cecer_bisection_steps"):
             if int(getattr(self, key)) < 1:
                 raise ValueError(f"learner.{key} must be >= 1, got {getattr(self, key)}")
+        if int(self.query_threads) < 0:
+            raise ValueError(f"learner.query_threads must be >= 0 (0: as many as the process "
+                             f"may use), got {self.query_threads}")
         if self.entropy_reference not in ENTROPY_REFERENCES:
             raise ValueError(f"learner.entropy_reference must be one of {ENTROPY_REFERENCES}, "
                              f"got {self.entropy_reference!r}")

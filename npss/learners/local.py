@@ -17,6 +17,7 @@ A subclass sets ``weighting_phase`` and implements ``_fit_weights`` and
 
 from __future__ import annotations
 
+import dataclasses
 from abc import abstractmethod
 from typing import Any, ClassVar
 
@@ -31,7 +32,7 @@ from npss.fitting.local_fit import (
     prepare_for_fit,
 )
 from npss.learners.base import Learner, Timer
-from npss.numerics import blas_threads
+from npss.numerics import available_threads, blas_threads
 from npss.samples import Array, Samples
 from npss.weighting.locality import Locality, locality_coordinates
 
@@ -50,8 +51,17 @@ class LocallyWeightedLearner(Learner):
         if scales is not None and len(scales) != dims:
             raise ValueError(f"learner.bandwidth_scales must have one value per context "
                              f"dimension ({dims} for this task), got {list(scales)}")
+        if int(self.config.query_threads) == 0:
+            self.config = dataclasses.replace(self.config, query_threads=self._auto_threads())
         self.memory: MemoryArrays | None = None
         self.generations = GenerationTracker()
+
+    def _auto_threads(self) -> int:
+        """``query_threads`` = 0 resolved: the threads this process may keep busy
+        (``available_threads``), or 1 if a chunk's own BLAS calls may use several."""
+        single = int(self.config.fit_threads) == 1 and int(getattr(self.config, "dual_threads",
+                                                                       1)) == 1
+        return available_threads() if single else 1
 
     def _tell(self, samples: Samples, timer: Timer) -> dict[str, float]:
         self.memory, diagnostics = prepare_for_fit(
