@@ -9,6 +9,12 @@
         memory <- last n of (memory ++ (C*, Theta*, Sigma*, R*))
         (every eval_every iterations) evaluate the policy mean on the held-out contexts
 
+Where the process may use more than one thread (``npss.numerics.available_threads``: a lone run
+on a machine with idle cores, not a worker of a parallel study), the held-out policy means
+(``learner.predict_mean``) are computed on a second thread while the iteration's episodes run;
+both then use one BLAS thread each, and the numbers are those of one after the other
+(docs/algorithms.md#sec-8.2).
+
 Random streams of trial t: ``SeedSequence(seed, spawn_key=(0, t))`` spawns the context, the
 exploration and the environment generators; the held-out contexts come from
 ``SeedSequence(seed, spawn_key=(1,))`` and are the same for every trial.
@@ -19,6 +25,8 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor, wait
+from contextlib import nullcontext
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,6 +34,7 @@ import numpy as np
 
 from npss.experiment.config import RunConfig
 from npss.learners.base import TIME_KEYS
+from npss.numerics import available_threads, blas_threads
 from npss.registry import make_learner, make_task
 from npss.samples import Samples
 from npss.tasks.base import Episodes, Task
@@ -135,8 +144,21 @@ def run_trial(
     learner = make_learner(config.learner, task, **config.learner_options)
     streams = _streams(config, trial)
     eval_contexts = held_out_contexts(config, task)
-    schedule, drop = config.schedule, config.on_bad_return == "drop"
     memory, stats, first = _restored(state, learner, streams)
+    beside = available_threads() > 1 and config.schedule.eval_contexts > 0
+    with ThreadPoolExecutor(1, "npss-eval") if beside else nullcontext() as pool:
+        yield from _iterations(config, trial, task, learner, streams, eval_contexts, memory,
+                               stats, first, pool)
+
+
+def _iterations(
+    config: RunConfig, trial: int, task: Task, learner: Any, streams: dict[str, Any],
+    eval_contexts: np.ndarray, memory: Samples | None, stats: dict[str, Any], first: int,
+    pool: ThreadPoolExecutor | None,
+) -> Iterator[Step]:
+    """The iterations ``first`` .. ``schedule.iterations`` of ``run_trial``; ``pool`` (or None)
+    computes the held-out means while the episodes run."""
+    schedule, drop = config.schedule, config.on_bad_return == "drop"
     for iteration in range(first, schedule.iterations + 1):
         start = time.perf_counter()
         where = f"trial {trial}, iteration {iteration}"
@@ -153,21 +175,28 @@ def run_trial(
         for key, value in proposals.diagnostics.items():
             row[key] = row.get(key, 0.0) + value if key in TIME_KEYS else value
         t_sampling = t_ask - sum(proposals.diagnostics.get(k, 0.0) for k in TIME_KEYS)
-        t0 = time.perf_counter()
-        episodes, valid = _rollout(
-            task, proposals.thetas, contexts, streams["environment"], where, drop
-        )
-        t_rollout = time.perf_counter() - t0
+        due = schedule.eval_contexts > 0 and iteration % schedule.eval_every == 0
+        beside = pool is not None and due
+        with blas_threads(1) if beside else nullcontext():
+            means = pool.submit(_timed, learner.predict_mean, eval_contexts) if beside else None
+            try:
+                t0 = time.perf_counter()
+                episodes, valid = _rollout(
+                    task, proposals.thetas, contexts, streams["environment"], where, drop
+                )
+                t_rollout = time.perf_counter() - t0
+            finally:  # the means finish inside the one-thread limit, whatever happened here
+                if means is not None:
+                    wait([means])
         new = Samples(contexts[valid], proposals.thetas[valid], proposals.covariances[valid],
                       episodes.returns[valid])
         memory = new.last(schedule.keep) if memory is None else memory.append_last(
             new, schedule.keep)
         stats["rollouts"] += int(valid.sum())
-        t0 = time.perf_counter()
-        evaluated = {}
-        due = schedule.eval_contexts > 0 and iteration % schedule.eval_every == 0
+        evaluated, t_eval = {}, 0.0
         if due:
-            evaluated = _evaluate_mean(task, learner, eval_contexts, config.seed, where, drop)
+            evaluated, t_eval = _evaluate_mean(task, learner, eval_contexts, config.seed, where,
+                                               drop, means)
         row.update(
             trial=trial, seed=config.seed, iteration=iteration, rollouts=stats["rollouts"],
             memory_size=len(memory), dropped_episodes=int((~valid).sum()),
@@ -175,7 +204,7 @@ def run_trial(
             eval_return=evaluated.pop("eval_return", math.nan), **evaluated,
             **_detail_means(episodes, valid, ""),
             t_sampling=t_sampling, t_rollout=t_rollout, t_tell=t_tell, t_ask=t_ask,
-            t_eval=time.perf_counter() - t0,
+            t_eval=t_eval,
         )
         row["t_iteration"] = time.perf_counter() - start
         stats["wall_time"] += row["t_iteration"]
@@ -240,15 +269,27 @@ def _trial_summary(trial: int, seed: int, iteration: int, stats: dict[str, Any]
                                      "final_eval_return", "wall_time")}}
 
 
+def _timed(function: Any, *args: Any) -> tuple[Any, float]:
+    """(function(*args), its wall time in s)."""
+    start = time.perf_counter()
+    return function(*args), time.perf_counter() - start
+
+
 def _evaluate_mean(
-    task: Task, learner: Any, contexts: np.ndarray, seed: int, where: str, drop: bool
-) -> dict[str, float]:
-    """Return of the policy mean on the held-out contexts (same start states every time);
-    ``predict_mean`` gives the means of ``ask``, without its covariances where it can."""
-    means = learner.predict_mean(contexts)
+    task: Task, learner: Any, contexts: np.ndarray, seed: int, where: str, drop: bool,
+    means: Future | None = None,
+) -> tuple[dict[str, float], float]:
+    """Return of the policy mean on the held-out contexts (same start states every time) and
+    the evaluation's time (s): the means' own time, wherever they ran, plus their episodes.
+    ``predict_mean`` gives the means of ``ask``, without its covariances where it can;
+    ``means`` is their finished computation on the second thread, if there was one."""
+    thetas, elapsed = means.result() if means is not None else _timed(learner.predict_mean,
+                                                                       contexts)
+    start = time.perf_counter()
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(2,)))
-    episodes, valid = _rollout(task, means, contexts, rng, f"{where} (evaluation)", drop)
+    episodes, valid = _rollout(task, thetas, contexts, rng, f"{where} (evaluation)", drop)
+    elapsed += time.perf_counter() - start
     if not valid.any():
-        return {}
+        return {}, elapsed
     return {"eval_return": float(np.mean(episodes.returns[valid])),
-            **_detail_means(episodes, valid, "eval_")}
+            **_detail_means(episodes, valid, "eval_")}, elapsed
