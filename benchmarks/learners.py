@@ -137,7 +137,9 @@ def per_query_memory(task, memory: Samples, queries: np.ndarray, cfg):
 
 
 def compare_per_query(task, memory: Samples, queries: int, subset: int, seed: int) -> None:
-    learner = npss.make_learner("memory", task)
+    # the loop's model: a local regression on the linear context (the learner's hole default
+    # adds the squares)
+    learner = npss.make_learner("memory", task, local_features="linear")
     learner.tell(memory)
     contexts = task.sample_contexts(queries, np.random.default_rng(seed))
     batched = []
