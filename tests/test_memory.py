@@ -465,3 +465,31 @@ def test_memory_local_bound_falls_on_schedule_and_resumes() -> None:
 def test_memory_bound_schedule_is_validated(key: str, value: float, words: str) -> None:
     with pytest.raises(ValueError, match=f"learner.{key} must be .*{words}"):
         npss.make_learner("memory", npss.make_task("quadratic"), **{key: value})
+
+
+def test_query_chunks_run_again_in_a_forked_child() -> None:
+    """The kept chunk pool is remade in a forked process (the parent's threads do not exist
+    there): a threaded ask in the child finishes instead of waiting for them."""
+    import multiprocessing
+
+    task = npss.make_task("quadratic", param_dim=4, context_dim=2)
+    samples = memory_samples(task, 300, seed=1)
+    contexts = task.sample_contexts(40, np.random.default_rng(2))
+    learner = make("memory", task, query_chunk=16, query_threads=2)
+    learner.tell(samples)
+    expected = learner.ask(contexts, np.random.default_rng(3)).thetas  # the parent's pool exists
+    context = multiprocessing.get_context("fork")
+    queue = context.Queue()
+
+    def child() -> None:
+        queue.put(learner.ask(contexts, np.random.default_rng(3)).thetas)
+
+    process = context.Process(target=child)
+    process.start()
+    try:
+        got = queue.get(timeout=60)
+    finally:
+        process.join(timeout=5)
+        if process.is_alive():
+            process.kill()
+    np.testing.assert_array_equal(got, expected)

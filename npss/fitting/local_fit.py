@@ -26,9 +26,11 @@ by all queries.
 
 from __future__ import annotations
 
+import functools
+import os
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -495,12 +497,31 @@ def map_chunks(function: Callable[[slice], Any], count: int, size: int, threads:
     """``function(rows)`` for the consecutive query chunks of range(count) (``query_chunks``), in
     order: one after the other, or on ``threads`` threads when there are several chunks (numpy
     and LAPACK release the GIL, so the chunks then run in parallel; each chunk's arithmetic is the
-    same either way)."""
+    same either way): the calling thread takes the first chunk and a kept pool the others.
+    Measured against a new pool of ``threads`` workers per call (hole, iterations 11-30 of a
+    fresh lone trial, six interleaved pairs on the idle 2-core machine): hybrid mean 0.176-0.193 s
+    against 0.191-0.243 s, faster in all six; memory median within +-0.015 s either way."""
     chunks = query_chunks(count, size)
     if int(threads) <= 1 or len(chunks) <= 1:
         return [function(rows) for rows in chunks]
-    with ThreadPoolExecutor(min(int(threads), len(chunks))) as pool:
-        return list(pool.map(function, chunks))
+    pool = _chunk_pool(min(int(threads), len(chunks)) - 1)
+    rest = [pool.submit(function, rows) for rows in chunks[1:]]
+    try:
+        first = function(chunks[0])  # the calling thread takes the first chunk itself
+    finally:
+        wait(rest)  # no chunk outlives the call, whatever happened to the first
+    return [first, *(future.result() for future in rest)]
+
+
+@functools.lru_cache(maxsize=4)
+def _chunk_pool(workers: int) -> ThreadPoolExecutor:
+    """A kept pool of ``workers`` threads for ``map_chunks`` (made once per size; a forked child
+    makes its own, since the parent's threads do not exist there)."""
+    return ThreadPoolExecutor(workers, thread_name_prefix="npss-chunk")
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_chunk_pool.cache_clear)
 
 
 def fit_queries(
