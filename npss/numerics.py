@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import os
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
 
@@ -19,19 +20,19 @@ from threadpoolctl import ThreadpoolController
 
 Array = NDArray[np.float64]
 
-_CONTROLLER: ThreadpoolController | None = None
+@functools.lru_cache(maxsize=1)
+def _controller() -> ThreadpoolController:
+    """The one ThreadpoolController of ``blas_threads`` and ``available_threads``, built at the
+    first call (the BLAS libraries, numpy's and scipy's, are loaded when npss is imported)."""
+    return ThreadpoolController()
 
 
 def blas_threads(count: int | None) -> AbstractContextManager:
-    """``threadpool_limits(count, user_api="blas")`` (None or 0: no limit) through one
-    ThreadpoolController built at the first call: ``threadpool_limits`` scans the loaded
-    libraries every time (0.25 ms; measured 0.008 ms with the kept controller), and the per-query
-    steps set a limit ~15 times per iteration. The BLAS libraries (numpy's and scipy's) are loaded
-    when npss is imported, before the first call."""
-    global _CONTROLLER
-    if _CONTROLLER is None:
-        _CONTROLLER = ThreadpoolController()
-    return _CONTROLLER.limit(limits=int(count) if count else None, user_api="blas")
+    """``threadpool_limits(count, user_api="blas")`` (None or 0: no limit) through one kept
+    ThreadpoolController: ``threadpool_limits`` scans the loaded libraries every time (0.25 ms;
+    measured 0.008 ms with the kept controller), and the per-query steps set a limit ~15 times
+    per iteration."""
+    return _controller().limit(limits=int(count) if count else None, user_api="blas")
 
 
 def available_threads() -> int:
@@ -43,12 +44,23 @@ def available_threads() -> int:
     of a parallel study their share of the cores. Measured on the 2-core machine: 2 in a lone
     process, 1 in each of two loky workers. Call it outside ``blas_threads``, whose limit it
     would read."""
-    global _CONTROLLER
-    if _CONTROLLER is None:
-        _CONTROLLER = ThreadpoolController()
-    counts = [int(lib.num_threads) for lib in _CONTROLLER.select(user_api="blas").lib_controllers]
+    counts = [int(lib.num_threads) for lib in _controller().select(user_api="blas").lib_controllers]
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     return max(1, min([*counts, int(cores or 1)]))
+
+
+@functools.lru_cache(maxsize=8)
+def kept_pool(name: str, workers: int) -> ThreadPoolExecutor:
+    """A thread pool kept for the life of the process, one per (name, workers): the query chunks
+    of ``npss.fitting.local_fit.map_chunks`` and the held-out means of
+    ``npss.experiment.trial.run_trial`` each have their own, so that work on one pool never waits
+    for a thread of its own pool. A forked child makes new ones (the parent's threads do not
+    exist there)."""
+    return ThreadPoolExecutor(workers, thread_name_prefix=name)
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=kept_pool.cache_clear)
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Iterator
-from concurrent.futures import Future, ThreadPoolExecutor, wait
+from concurrent.futures import Future, wait
 from contextlib import nullcontext
 from dataclasses import dataclass
 from typing import Any
@@ -34,7 +34,7 @@ import numpy as np
 
 from npss.experiment.config import RunConfig
 from npss.learners.base import TIME_KEYS
-from npss.numerics import available_threads, blas_threads
+from npss.numerics import available_threads, blas_threads, kept_pool
 from npss.registry import make_learner, make_task
 from npss.samples import Samples
 from npss.tasks.base import Episodes, Task
@@ -144,21 +144,10 @@ def run_trial(
     learner = make_learner(config.learner, task, **config.learner_options)
     streams = _streams(config, trial)
     eval_contexts = held_out_contexts(config, task)
-    memory, stats, first = _restored(state, learner, streams)
-    beside = available_threads() > 1 and config.schedule.eval_contexts > 0
-    with ThreadPoolExecutor(1, "npss-eval") if beside else nullcontext() as pool:
-        yield from _iterations(config, trial, task, learner, streams, eval_contexts, memory,
-                               stats, first, pool)
-
-
-def _iterations(
-    config: RunConfig, trial: int, task: Task, learner: Any, streams: dict[str, Any],
-    eval_contexts: np.ndarray, memory: Samples | None, stats: dict[str, Any], first: int,
-    pool: ThreadPoolExecutor | None,
-) -> Iterator[Step]:
-    """The iterations ``first`` .. ``schedule.iterations`` of ``run_trial``; ``pool`` (or None)
-    computes the held-out means while the episodes run."""
     schedule, drop = config.schedule, config.on_bad_return == "drop"
+    memory, stats, first = _restored(state, learner, streams)
+    # the held-out means beside the episodes, where a second thread may run
+    pool = kept_pool("npss-eval", 1) if available_threads() > 1 else None
     for iteration in range(first, schedule.iterations + 1):
         start = time.perf_counter()
         where = f"trial {trial}, iteration {iteration}"

@@ -26,11 +26,9 @@ by all queries.
 
 from __future__ import annotations
 
-import functools
-import os
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor, wait
+from concurrent.futures import wait
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -45,7 +43,7 @@ from npss.fitting.regression import (
     solve_moments,
     weighted_moments,
 )
-from npss.numerics import blas_threads, jittered_cholesky, pack, unpack
+from npss.numerics import blas_threads, jittered_cholesky, kept_pool, pack, unpack
 from npss.preprocessing import linear_features, standardise_returns
 from npss.samples import Array, Samples
 from npss.weighting.locality import Locality, adaptive_locality, locality_coordinates
@@ -504,7 +502,7 @@ def map_chunks(function: Callable[[slice], Any], count: int, size: int, threads:
     chunks = query_chunks(count, size)
     if int(threads) <= 1 or len(chunks) <= 1:
         return [function(rows) for rows in chunks]
-    pool = _chunk_pool(min(int(threads), len(chunks)) - 1)
+    pool = kept_pool("npss-chunk", min(int(threads), len(chunks)) - 1)
     rest = [pool.submit(function, rows) for rows in chunks[1:]]
     try:
         first = function(chunks[0])  # the calling thread takes the first chunk itself
@@ -512,16 +510,6 @@ def map_chunks(function: Callable[[slice], Any], count: int, size: int, threads:
         wait(rest)  # no chunk outlives the call, whatever happened to the first
     return [first, *(future.result() for future in rest)]
 
-
-@functools.lru_cache(maxsize=4)
-def _chunk_pool(workers: int) -> ThreadPoolExecutor:
-    """A kept pool of ``workers`` threads for ``map_chunks`` (made once per size; a forked child
-    makes its own, since the parent's threads do not exist there)."""
-    return ThreadPoolExecutor(workers, thread_name_prefix="npss-chunk")
-
-
-if hasattr(os, "register_at_fork"):
-    os.register_at_fork(after_in_child=_chunk_pool.cache_clear)
 
 
 def fit_queries(
