@@ -4,7 +4,9 @@
 - ``rbf``: the ARD squared-exponential kernel s^2 exp(-1/2 sum_l (a_l - b_l)^2 / l_l^2).
 - Nystrom: K ~ Phi Phi^T with Phi = K_nm U diag(e)^-1/2 from K_mm + jitter I = U diag(e) U^T,
   eigenvalues below ``eigen_cut * max e`` dropped; ``NystromMap.features`` is the same map for new
-  inputs, phi(c) = diag(e)^-1/2 U^T k_m(c).
+  inputs, phi(c) = diag(e)^-1/2 U^T k_m(c). With ``pivot_tol`` > 0 the map keeps only the
+  landmarks a greedy pivoted Cholesky of K_mm picks before every landmark's residual variance is
+  <= ``pivot_tol`` times the kernel variance (``pivoted_landmarks``), and decomposes their block.
 
 Landmarks are deterministic because ``tell`` has no rng: ``strided_landmarks`` takes evenly spaced
 memory indices (the memory's contexts are i.i.d., so this is a random-like subset at zero cost).
@@ -15,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg.lapack import dpstrf
 
 from npss.samples import Array
 
@@ -84,21 +87,43 @@ class NystromMap:
         return rbf(x, self.landmarks, self.lengthscales, self.variance) @ self.transform.T
 
 
+def pivoted_landmarks(k_mm: Array, tol: float) -> Array:
+    """Sorted indices of the landmarks that a greedy pivoted Cholesky of the PSD matrix k_mm
+    (m, m) (LAPACK dpstrf) picks before the largest residual diagonal falls to ``tol`` or below.
+
+    The Nystrom approximation on the picked landmarks p then leaves every landmark i a residual
+    variance k_ii - k_ip K_pp^-1 k_pi <= tol (docs/algorithms.md#sec-5.4).
+    """
+    if not tol > 0:
+        raise ValueError(f"pivoted_landmarks needs tol > 0, got {tol}")
+    _, piv, rank, info = dpstrf(np.array(k_mm, dtype=np.float64, order="F"), tol=tol, lower=1)
+    if info < 0:
+        raise ValueError(f"dpstrf rejected argument {-info}")
+    return np.sort(piv[:max(int(rank), 1)] - 1)
+
+
 def nystrom(
     landmarks: Array,
     lengthscales: float | Array,
     variance: float = 1.0,
     jitter: float = 1e-8,
     eigen_cut: float = 1e-10,
+    pivot_tol: float = 0.0,
 ) -> NystromMap:
     """The whitened Nystrom map of docs/algorithms.md#sec-5.4 on the given landmarks (m, d).
 
-    Decomposes K_mm + jitter * variance * I and keeps eigenvalues e_k >= eigen_cut * max e.
+    Decomposes K_mm + jitter * variance * I and keeps eigenvalues e_k >= eigen_cut * max e. With
+    ``pivot_tol`` > 0 only the landmarks of ``pivoted_landmarks(K_mm + jitter I, pivot_tol *
+    variance)`` are kept and their block is decomposed: the same approximation to within a
+    residual variance of pivot_tol * variance at every landmark, at O(m^2 r) instead of O(m^3).
     """
     landmarks = np.asarray(landmarks, dtype=np.float64)
     ell = _scale(lengthscales, landmarks.shape[1])
     k_mm = rbf(landmarks, landmarks, ell, variance)
     k_mm[np.diag_indices_from(k_mm)] += jitter * variance
+    if pivot_tol > 0:
+        keep = pivoted_landmarks(k_mm, pivot_tol * variance)
+        landmarks, k_mm = landmarks[keep], k_mm[np.ix_(keep, keep)]
     e, u = np.linalg.eigh(k_mm)
     keep = e >= eigen_cut * e[-1]
     transform = (u[:, keep] / np.sqrt(e[keep])).T

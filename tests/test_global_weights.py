@@ -58,6 +58,27 @@ def test_nystrom_weights_satisfy_the_penalised_optimality_conditions(rng):
     np.testing.assert_allclose(p, direct.weights, rtol=1e-4, atol=1e-9)
 
 
+@pytest.mark.parametrize("v_lengthscale", [0.5, 2.0])
+def test_pivoted_landmarks_keep_the_weights_of_all_landmarks(rng, v_lengthscale):
+    """The default nystrom_pivot_tol = 1e-6 against the map on every landmark (0): fewer features
+    (l_V = 2: 128 of 191), the same weights to 1e-4 of the largest (measured 1.9e-5 at a tight dual
+    tolerance; 2.2e-6 at a tolerance of 1e-7, 9.9e-5 at 1e-5), also at the default dual
+    tolerance."""
+    contexts, returns = memory(rng, n=1500)
+    for gtol, atol in ((1e-9, 1e-4), (GlobalWeightingConfig.dual_gtol, 2e-4)):
+        weights, ranks = [], []
+        for tol in (0.0, 1e-6):
+            config = GlobalWeightingConfig(cv_every=0, v_lengthscale=v_lengthscale, dual_gtol=gtol,
+                                           dual_ftol=0.0, nystrom_pivot_tol=tol)
+            p, diagnostics = GlobalWeighting(config, LOW, HIGH)(contexts, returns)
+            weights.append(p)
+            ranks.append(diagnostics["feature_rank"])
+        assert ranks[1] <= ranks[0]
+        np.testing.assert_allclose(weights[1], weights[0], rtol=0, atol=atol * weights[0].max())
+    if v_lengthscale == 2.0:
+        assert ranks[1] < ranks[0]
+
+
 def test_heldout_dual_matches_its_formula(rng):
     contexts, returns = memory(rng, n=100)
     standard, _ = standardise_returns(returns)
@@ -200,6 +221,7 @@ def test_duplicated_contexts_and_huge_returns_stay_finite(rng):
     ({"v_penalty_grid": ()}, "learner.v_penalty_grid"),
     ({"eta_bounds": (1.0, 0.5)}, "learner.eta_bounds"),
     ({"nystrom_size": 2.5}, "learner.nystrom_size"),
+    ({"nystrom_pivot_tol": -1e-6}, "learner.nystrom_pivot_tol"),
     ({"epsilon_final": -0.1}, "learner.epsilon_final"),
     ({"epsilon_decay_iterations": 0}, "learner.epsilon_decay_iterations"),
 ])

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from sklearn.gaussian_process.kernels import RBF
 
-from npss.kernels import nystrom, rbf, strided_landmarks
+from npss.kernels import nystrom, pivoted_landmarks, rbf, strided_landmarks
 
 
 @pytest.mark.parametrize("lengthscales", [0.7, np.array([0.3, 1.0, 4.0])])
@@ -81,3 +81,51 @@ def test_rbf_has_no_subnormal_entries(rng):
     assert not np.any((k > 0) & (k < tiny))
     assert np.all(k[k > 0] >= 1e-31) and np.any(k == 0)
     np.testing.assert_allclose(k, RBF(0.05)(x), atol=1e-30, rtol=1e-9)
+
+
+def greedy_pivots(k, tol):
+    """An independent pivoted Cholesky: add the largest residual diagonal while it exceeds tol."""
+    residual, columns, picked = np.diag(k).copy(), [], []
+    while len(picked) < len(k) and residual.max() > tol:
+        i = int(np.argmax(residual))
+        column = (k[:, i] - sum(c * c[i] for c in columns)) / np.sqrt(residual[i])
+        columns.append(column)
+        picked.append(i)
+        residual = residual - column**2
+    return np.sort(picked), residual
+
+
+@pytest.mark.parametrize("ell, tol", [(2.0, 1e-6), (0.7, 1e-4), (3.0, 1e-9)])
+def test_pivoted_landmarks_match_a_greedy_pivoted_cholesky(rng, ell, tol):
+    x = rng.normal(size=(150, 3))
+    k = rbf(x, x, ell)
+    picked, residual = greedy_pivots(k, tol)
+    np.testing.assert_array_equal(pivoted_landmarks(k, tol), picked)
+    assert residual.max() <= tol
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.floats(0.3, 4.0), st.sampled_from([1e-4, 1e-6, 1e-8]), st.floats(0.2, 3.0),
+       st.integers(0, 2**31 - 1))
+def test_pivoted_nystrom_bounds_the_residual_at_every_landmark(ell, tol, variance, seed):
+    """With pivot_tol, every landmark keeps a residual variance <= pivot_tol * variance (plus the
+    jitter and the eigenvalue cut), K - Phi Phi^T stays PSD on new points, and the rank never
+    exceeds that of the map on all landmarks."""
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(120, 2))
+    nmap = nystrom(x, ell, variance, pivot_tol=tol)
+    phi = nmap.features(x)
+    residual = variance - np.sum(phi**2, axis=1)
+    assert residual.max() <= (tol + 1e-7) * variance
+    assert nmap.rank <= nystrom(x, ell, variance).rank
+    points = np.vstack([x, rng.normal(size=(40, 2)) * 2])
+    gap = rbf(points, points, ell, variance) - nmap.features(points) @ nmap.features(points).T
+    assert np.linalg.eigvalsh(gap).min() >= -1e-8 * variance
+
+
+def test_pivot_tol_at_or_below_the_jitter_keeps_every_landmark(rng):
+    x = rng.normal(size=(60, 3))
+    np.testing.assert_allclose(nystrom(x, 1.0, pivot_tol=1e-9).transform,
+                               nystrom(x, 1.0).transform)
+    with pytest.raises(ValueError, match="tol"):
+        pivoted_landmarks(rbf(x, x, 1.0), 0.0)

@@ -81,6 +81,15 @@ class GlobalWeightingConfig:
     nystrom_eigen_cut: float = 1e-10
     """Eigenvalues of K_mm below this times the largest are dropped; default from
     docs/algorithms.md#sec-5.4."""
+    nystrom_pivot_tol: float = 1e-6
+    """Keep only the landmarks a greedy pivoted Cholesky of K_mm picks before every landmark's
+    residual variance is <= this (kernel variance 1), then decompose their block
+    (``npss.kernels.pivoted_landmarks``); 0 keeps all ``nystrom_size`` landmarks and decomposes
+    K_mm (500 x 500). Default 1e-6 (not from the paper; docs/algorithms.md#sec-5.4): on a hole
+    memory (n = 3000, l_V = 2) it keeps 129 of the 188 eigen-directions, the global weights move
+    by < 2e-6 of the largest (hybrid 4e-7, eager 1.6e-6), and ``tell`` takes 0.019 s against
+    0.045 s (hybrid) and 0.044 s against 0.072 s (eager), the eigendecomposition of K_mm and
+    the 3000 x 500 features having been 60 % of it."""
     v_lengthscale: float = 1.0
     """l_V in standardised context units, used until (and if no) CV selects one; default 1.0."""
     v_penalty: float = 1e-3
@@ -174,7 +183,7 @@ class GlobalWeightingConfig:
                 raise bad(key, "> 0")
         check_epsilon_final(self.epsilon_final)
         for key in ("v_penalty", "feature_penalty", "cv_race_margin", "nystrom_jitter",
-                    "nystrom_eigen_cut", "dual_ftol", "ess_factor"):
+                    "nystrom_eigen_cut", "nystrom_pivot_tol", "dual_ftol", "ess_factor"):
             if not float(getattr(self, key)) >= 0:
                 raise bad(key, ">= 0")
         for key, low in (("nystrom_size", 1), ("cv_every", 0), ("cv_folds", 2), ("cv_subsample", 0),
@@ -264,7 +273,8 @@ class GlobalWeighting:
             size = cfg.nystrom_size if landmarks is None else int(landmarks)
             landmarks = standard[strided_landmarks(standard.shape[0], size)]
             ell = self.v_lengthscale if lengthscale is None else lengthscale
-            nmap = nystrom(landmarks, ell, 1.0, cfg.nystrom_jitter, cfg.nystrom_eigen_cut)
+            nmap = nystrom(landmarks, ell, 1.0, cfg.nystrom_jitter, cfg.nystrom_eigen_cut,
+                           cfg.nystrom_pivot_tol)
             return nmap.features(standard)
         normalised = box_normalise(contexts, self.context_low, self.context_high)
         if cfg.features == "linear":
