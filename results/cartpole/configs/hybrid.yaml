@@ -34,6 +34,7 @@ learner_options:
   nystrom_size: 500
   nystrom_jitter: 1.0e-08
   nystrom_eigen_cut: 1.0e-10
+  nystrom_pivot_tol: 1.0e-06
   v_lengthscale: 1.0
   v_penalty: 0.001
   v_lengthscale_grid:
@@ -68,7 +69,7 @@ learner_options:
   local_features: linear
   ridge_scale: 0.0001
   query_chunk: 300
-  query_threads: 1
+  query_threads: 0
   jitter_scale: 1.0e-10
   psd_tolerance: 1.0e-10
   cecer_bisection_steps: 50

@@ -31,7 +31,7 @@ learner_options:
   local_features: squares
   ridge_scale: 0.0001
   query_chunk: 300
-  query_threads: 1
+  query_threads: 0
   jitter_scale: 1.0e-10
   psd_tolerance: 1.0e-10
   cecer_bisection_steps: 50
