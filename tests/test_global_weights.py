@@ -61,8 +61,8 @@ def test_nystrom_weights_satisfy_the_penalised_optimality_conditions(rng):
 @pytest.mark.parametrize("v_lengthscale", [0.5, 2.0])
 def test_pivoted_landmarks_keep_the_weights_of_all_landmarks(rng, v_lengthscale):
     """The default nystrom_pivot_tol = 1e-6 against the map on every landmark (0): fewer features
-    (l_V = 2: 128 of 191), the same weights to 1e-4 of the largest (measured 1.9e-5 at a tight dual
-    tolerance; 2.2e-6 at a tolerance of 1e-7, 9.9e-5 at 1e-5), also at the default dual
+    (l_V = 2: 130 of 188), the same weights to 1e-4 of the largest (measured 2.7e-5 at a tight dual
+    tolerance; 4.6e-6 at a pivot tolerance of 1e-7, 1.0e-4 at 1e-5), also at the default dual
     tolerance."""
     contexts, returns = memory(rng, n=1500)
     for gtol, atol in ((1e-9, 1e-4), (GlobalWeightingConfig.dual_gtol, 2e-4)):

@@ -89,7 +89,9 @@ class GlobalWeightingConfig:
     memory (n = 3000, l_V = 2) it keeps 129 of the 188 eigen-directions, the global weights move
     by < 2e-6 of the largest (hybrid 4e-7, eager 1.6e-6), and ``tell`` takes 0.019 s against
     0.045 s (hybrid) and 0.044 s against 0.072 s (eager), the eigendecomposition of K_mm and
-    the 3000 x 500 features having been 60 % of it."""
+    the 3000 x 500 features having been 60 % of it. The 5-trial studies moved within the spread
+    of the same code's runs (hybrid on hole 0.0144 m against 0.0139 m, cart-pole 489.3 against
+    492.6; docs/algorithms.md#sec-5.4)."""
     v_lengthscale: float = 1.0
     """l_V in standardised context units, used until (and if no) CV selects one; default 1.0."""
     v_penalty: float = 1e-3
