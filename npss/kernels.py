@@ -96,7 +96,7 @@ def pivoted_landmarks(k_mm: Array, tol: float) -> Array:
     """
     if not tol > 0:
         raise ValueError(f"pivoted_landmarks needs tol > 0, got {tol}")
-    _, piv, rank, info = dpstrf(np.array(k_mm, dtype=np.float64, order="F"), tol=tol, lower=1)
+    _, piv, rank, info = dpstrf(k_mm, tol=tol, lower=1)  # the wrapper factors a copy
     if info < 0:
         raise ValueError(f"dpstrf rejected argument {-info}")
     return np.sort(piv[:max(int(rank), 1)] - 1)

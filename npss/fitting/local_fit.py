@@ -511,7 +511,6 @@ def map_chunks(function: Callable[[slice], Any], count: int, size: int, threads:
     return [first, *(future.result() for future in rest)]
 
 
-
 def fit_queries(
     memory: MemoryArrays,
     queries: Array,
