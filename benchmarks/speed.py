@@ -40,7 +40,7 @@ from timing import timed  # benchmarks/timing.py, beside this script
 import npss
 from npss.experiment.config import RunConfig, Schedule
 from npss.experiment.trial import run_trial
-from npss.fitting.local_fit import prepare_memory
+from npss.fitting.local_fit import prepare_memory, regression_features
 from npss.learners.memory import local_weights
 from npss.numerics import EXP_FLOOR, blas_threads, flush_tiny
 from npss.preprocessing import box_normalise, standardise_returns
@@ -136,7 +136,8 @@ def floor(name: str, n: int, dim: int, diagnostics: dict[str, float], flops: flo
           exps: float, inputs: int = 4) -> tuple[float, str]:
     """Seconds of the FLOP and exp counts of one tell + ask (docs/algorithms.md#sec-8.1) at the
     measured rates, and the counts as text; ``inputs`` is the local regression's width (1 + d_c,
-    or 1 + 2 d_c with ``local_features`` = "squares"), the local dual's is 1 + d_c = 4."""
+    1 + 2 d_c with ``local_features`` = "squares", 1 + 2 d_c + d_c (d_c - 1) / 2 with
+    "quadratic"), the local dual's is 1 + d_c = 4."""
     k, packed, width = 4, dim * (dim + 1) // 2, dim + 1
     fit = 2 * Q * n * (inputs * inputs + inputs * width + width * (width + 1) // 2
                        + packed)  # steps 3-5
@@ -271,9 +272,9 @@ def main() -> None:
             selection = time_selection(name, task, memory, max(1, repeats // 2))
             per_iteration = selection / max(config.cv_every, 1)
         total = result["total"] + per_iteration
-        squares = getattr(config, "local_features", "linear") == "squares"
-        seconds, counts = floor(name, len(memory), task.param_dim, result, flops, exps,
-                                1 + memory.contexts.shape[1] * (2 if squares else 1))
+        inputs = 1 + regression_features(np.zeros((1, memory.contexts.shape[1])),
+                                         getattr(config, "local_features", "linear")).shape[1]
+        seconds, counts = floor(name, len(memory), task.param_dim, result, flops, exps, inputs)
         rows.append({"learner": name, "n": len(memory), "queries": Q, "tell_s": result["tell"],
                      "ask_s": result["ask"], "selection_s": selection,
                      "selection_per_iteration_s": per_iteration, "iteration_s": total,

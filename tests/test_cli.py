@@ -50,12 +50,13 @@ def test_a_learner_s_task_defaults_apply_under_the_user_s_options() -> None:
 
     shared = {"local_features": "squares", "epsilon": 1.0, "epsilon_final": 0.15}
     assert HybridLearner.task_defaults["hole_toolbox"] == shared
-    assert HybridLearner.task_defaults["hole"] == {**shared, "bandwidth_scales": (3.0, 0.65, 0.65)}
+    assert HybridLearner.task_defaults["hole"] == {**shared, "bandwidth_scales": (3.0, 0.65, 0.65),
+                                                   "local_features": "quadratic"}
     hole = compose_run_config(["learner=hybrid", "task=hole"]).learner_options
-    assert (hole["local_features"], hole["epsilon_final"]) == ("squares", 0.15)
+    assert (hole["local_features"], hole["epsilon_final"]) == ("quadratic", 0.15)
     assert hole["bandwidth_scales"] == [3.0, 0.65, 0.65]
     toolbox = compose_run_config(["learner=hybrid", "task=hole_toolbox"]).learner_options
-    assert toolbox["bandwidth_scales"] is None
+    assert toolbox["bandwidth_scales"] is None and toolbox["local_features"] == "squares"
     cartpole = compose_run_config(["learner=hybrid", "task=cartpole"]).learner_options
     assert (cartpole["local_features"], cartpole["epsilon_final"]) == ("linear", 0.0)
     mine = compose_run_config(["learner=hybrid", "task=hole", "learner.local_features=linear"])
@@ -65,7 +66,7 @@ def test_a_learner_s_task_defaults_apply_under_the_user_s_options() -> None:
     by_hand = RunConfig(task="hole", learner="hybrid").resolved().learner_options
     assert by_hand == hole
     learner = npss.make_learner("hybrid", npss.make_task("hole"), epsilon_final=0.0)
-    assert (learner.config.local_features, learner.config.epsilon_final) == ("squares", 0.0)
+    assert (learner.config.local_features, learner.config.epsilon_final) == ("quadratic", 0.0)
     memory = compose_run_config(["learner=memory", "task=hole_toolbox"]).learner_options
     assert (memory["epsilon"], memory["epsilon_final"]) == (1.0, 0.15)
     memory = compose_run_config(["learner=memory", "task=cartpole"]).learner_options

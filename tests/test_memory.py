@@ -49,7 +49,8 @@ def reference_policy(samples: Samples, task, query: np.ndarray, weights_of, gamm
     ``target`` "covariance" aims at log det of that average minus 2 gamma, "entropy" at the
     q-weighted mean of the samples' own log dets minus 2 gamma. The regression is query-centred
     for linear features (the same slope and mean as the learner's c-bar-centred rows) and on
-    [1, c^ - c-bar, (c^ - c-bar)^2] for "squares". With ``scales`` s the kernel is
+    [1, c^ - c-bar, (c^ - c-bar)^2] for "squares" (and the pairwise products of c^ - c-bar for
+    "quadratic"). With ``scales`` s the kernel is
     exp(-1/2 sum_k (c^_k - c^*_k)^2 / (h s_k)^2), i.e. isotropic in the coordinates c^ / s, in
     which the whole reference then works."""
     low, high = task.context_low, task.context_high
@@ -71,6 +72,12 @@ def reference_policy(samples: Samples, task, query: np.ndarray, weights_of, gamm
         offsets, centre = contexts - contexts.mean(axis=0), c_star - contexts.mean(axis=0)
         features = np.concatenate([offsets, offsets**2], axis=1)
         x_star = np.concatenate([centre, centre**2])
+        if local_features == "quadratic":
+            dims = offsets.shape[1]
+            pairs = [(i, j) for i in range(dims) for j in range(i + 1, dims)]
+            features = np.concatenate([features] + [offsets[:, [i]] * offsets[:, [j]]
+                                                    for i, j in pairs], axis=1)
+            x_star = np.concatenate([x_star, [centre[i] * centre[j] for i, j in pairs]])
     x = np.concatenate([np.ones((n, 1)), features], axis=1)
     rho = 1e-4 * np.sum(p * np.sum((features - x_star) ** 2, axis=1)) / features.shape[1]
     gram = x.T @ (p[:, None] * x) + rho * np.diag(np.r_[0.0, np.ones(features.shape[1])])
@@ -117,7 +124,8 @@ def hybrid_weights(learner):
 @pytest.mark.parametrize(
     ("target", "local_features", "scales"),
     [("entropy", "linear", None), ("entropy", "squares", None), ("covariance", "linear", None),
-     ("covariance", "squares", None), ("entropy", "squares", (2.0, 0.5))],
+     ("covariance", "squares", None), ("entropy", "squares", (2.0, 0.5)),
+     ("entropy", "quadratic", (2.0, 0.5))],
 )
 @pytest.mark.parametrize("name", LOCAL_LEARNERS)
 def test_matches_the_per_query_reference(
@@ -273,6 +281,46 @@ def test_local_means_equal_a_weighted_ridge_regression(local_features: str) -> N
     assert error < 1e-3 if local_features == "squares" else error > 1e-2
 
 
+def test_quadratic_means_equal_a_ridge_regression_on_polynomial_features() -> None:
+    """"quadratic" against scikit-learn's degree-2 polynomial features of the offsets (the same
+    columns in another order, so the same ridge and means), and it recovers a context dependence
+    with a product term, theta = a + b c + e c^2 + f c_1 c_2, that the squares alone cannot."""
+    from sklearn.preprocessing import PolynomialFeatures
+
+    from npss.fitting.local_fit import LocalFitConfig, fit_local_means, prepare_memory
+    from npss.preprocessing import box_normalise
+
+    task = npss.make_task("quadratic", param_dim=4, context_dim=2)
+    rng = np.random.default_rng(6)
+    contexts = task.sample_contexts(400, rng)
+    unit = box_normalise(contexts, task.context_low, task.context_high)
+    bend = np.array([[1.0, -2.0, 0.5, 3.0], [-1.5, 1.0, 2.0, -0.5]])
+    cross = np.array([4.0, -3.0, 3.0, 2.0])
+
+    def truth(c):
+        return 0.3 + c @ bend + (c**2) @ bend[::-1] + (c[:, :1] * c[:, 1:]) * cross
+
+    thetas = truth(unit)
+    covariances = np.broadcast_to(np.eye(4), (400, 4, 4)).copy()
+    samples = Samples(contexts, thetas, covariances, rng.normal(size=400))
+    queries = rng.uniform(0.2, 0.8, (6, 2))
+    weights = np.exp(-0.5 * ((unit[None] - queries[:, None]) ** 2).sum(axis=2) / 0.3**2)
+    errors = {}
+    for local_features in ("squares", "quadratic"):
+        memory = prepare_memory(samples, task.context_low, task.context_high,
+                                local_features=local_features)
+        config = LocalFitConfig(local_features=local_features)
+        means = fit_local_means(memory, weights, queries, config)
+        errors[local_features] = np.abs(means - truth(queries)).max()
+    poly = PolynomialFeatures(degree=2, include_bias=False)
+    features = poly.fit_transform(unit - unit.mean(axis=0))
+    stars = poly.transform(queries - unit.mean(axis=0))
+    for j in range(len(queries)):
+        expected = weighted_ridge_mean(features, thetas, weights[j], stars[j], config.ridge_scale)
+        np.testing.assert_allclose(means[j], expected, rtol=1e-9, atol=1e-9)
+    assert errors["quadratic"] < 1e-3 < 1e-2 < errors["squares"]
+
+
 @pytest.mark.parametrize("name", LOCAL_LEARNERS)
 def test_squares_run_end_to_end_and_match_their_held_out_means(name: str) -> None:
     task = npss.make_task("quadratic", param_dim=4, context_dim=2)
@@ -287,7 +335,7 @@ def test_squares_run_end_to_end_and_match_their_held_out_means(name: str) -> Non
 def test_local_features_are_validated() -> None:
     task = npss.make_task("quadratic")
     with pytest.raises(ValueError, match=r"learner.local_features must be one of \('linear', "
-                                         r"'squares'\), got 'cubic'"):
+                                         r"'squares', 'quadratic'\), got 'cubic'"):
         npss.make_learner("hybrid", task, local_features="cubic")
 
 

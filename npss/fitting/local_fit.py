@@ -12,7 +12,8 @@ hybrid) and the locality q (Q, n)::
     S = sum_i p_i r_i r_i^T around the new fit,  Sigma_old(c*) = sum_{i in G} q_i Sigma_i / q(G)
     Sigma* = CECER(S, Sigma_old(c*), gamma)
 
-``local_features`` = "squares" appends the squares (c^_i - c-bar)^2 of each coordinate to x_i.
+``local_features`` = "squares" appends the squares (c^_i - c-bar)^2 of each coordinate to x_i,
+"quadratic" also the products of every pair of coordinates (the full quadratic in c^).
 
 G, the reference set of the entropy bound (``entropy_reference``), is every stored sample
 ("memory", the reconstruction of the local CECER papers, the default) or the newest generation of
@@ -51,7 +52,7 @@ from npss.weighting.locality import Locality, adaptive_locality, locality_coordi
 ENTROPY_REFERENCES = ("previous", "memory")
 ENTROPY_TARGETS = ("covariance", "entropy")
 ENTROPY_RULES = ("bound", "schedule")
-LOCAL_FEATURES = ("linear", "squares")
+LOCAL_FEATURES = ("linear", "squares", "quadratic")
 
 
 #: Upper bound of ``gamma_per_dim`` (nats per parameter and iteration): far above any useful
@@ -84,14 +85,17 @@ class LocalFitConfig:
     499.6 (hybrid) at 0.02 but 488.2 and 489.4 at 0.01."""
     local_features: str = "linear"
     """Inputs x of the local regression of theta on the context: "linear", [1, c^ - c-bar] (the
-    locally weighted linear Gaussian of the papers), or "squares", [1, c^ - c-bar, (c^ -
+    locally weighted linear Gaussian of the papers), "squares", [1, c^ - c-bar, (c^ -
     c-bar)^2] with the square of each coordinate (no products), a local model whose mean can
-    bend within the kernel window. Default (not from the paper): linear, as published; the
-    memory learner overrides it (squares with epsilon 0.5, ``MemoryConfig``). Measured
+    bend within the kernel window, or "quadratic", the squares and the product of every pair of
+    coordinates (1 + 9 inputs for d_c = 3), the full quadratic in c^. Default (not from the
+    paper): linear, as published; the memory learner overrides it (squares with epsilon 0.5,
+    ``MemoryConfig``), the hybrid on hole reaching (``HybridLearner.task_defaults``). Measured
     (docs/ablations.md#sec-12, 5 trials x 500 iterations of hole reaching): squares brought the
     hybrid's held-out distance to 0.0128 m against 0.0588 m at the same held-out return, with
     more exploratory collisions (0.188 against 0.157); on cart-pole its final exploratory return
-    fell to 485.6 against 491.0, below the 490 it must reach."""
+    fell to 485.6 against 491.0, below the 490 it must reach. For "quadratic" see
+    docs/ablations.md#sec-33."""
     ridge_scale: float = 1e-4
     """Ridge rho = ridge_scale * tr(E_p[(x - x*)(x - x*)^T]) / k' on the k' non-constant inputs
     (the slope for linear features). Default (not from the paper): scale-aware, keeps the normal
@@ -305,9 +309,15 @@ def prepare_memory(
 
 def regression_features(offsets: Array, local_features: str) -> Array:
     """The non-constant regression inputs (m, k') from offsets c^ - c-bar (m, d_c): the offsets
-    ("linear") or the offsets and their squares ("squares")."""
-    return np.concatenate([offsets, offsets**2], axis=1) if local_features == "squares" \
-        else offsets
+    ("linear"), the offsets and their squares ("squares"), or those and the products of every
+    pair of coordinates i < j in row-major order ("quadratic")."""
+    if local_features == "linear":
+        return offsets
+    columns = [offsets, offsets**2]
+    if local_features == "quadratic":
+        rows, cols = np.triu_indices(offsets.shape[1], k=1)
+        columns.append(offsets[:, rows] * offsets[:, cols])
+    return np.concatenate(columns, axis=1)
 
 
 class GenerationTracker:

@@ -103,8 +103,22 @@ class HybridLearner(LocallyWeightedLearner):
     #: 0.004, held-out return -0.20 against -0.40. Not on ``hole_toolbox``, where the same kernel
     #: ended as close, with fewer held-out successes (trials 0 and 1: 0.27 / 0.02 against 0.35 /
     #: 0.09).
+    #: On ``hole`` the local regression is also the full quadratic in the context (the squares
+    #: and the three products, ``local_features`` = "quadratic", docs/ablations.md#sec-33): with
+    #: the anisotropic kernel its mean bends with the hole's position and depth together. Measured,
+    #: 5 trials x 500 iterations against squares (the studies at 81e3f9c; iteration 500, then the
+    #: mean over iterations 401-500): held-out success 0.094 against 0.002 (0.090 against
+    #: 0.0016), held-out distance 0.0109 m against 0.0144 m (0.0111 against 0.0130), exploratory
+    #: collisions 0.091 against 0.102 (0.104 against 0.121), exploratory return -9.1 against
+    #: -10.2, at the price of more held-out collisions, 0.010 against 0.002 (0.0086 against
+    #: 0.0030), and a held-out return of -1.0 against -0.20 (-0.86 against -0.30). Not on
+    #: ``hole_toolbox`` (trials 0 and 1: 4.1x / 4.6x closer at iteration 150 against 6.5x / 6.7x,
+    #: as close at 500 with held-out collisions 0.008 / 0.016 against 0.005 / 0.006 over the
+    #: last 100 iterations), nor for the memory learner (0.094 / 0.144 m at 500 against 0.049 /
+    #: 0.033 m).
     task_defaults: ClassVar[dict[str, dict[str, Any]]] = {
-        "hole": {**HOLE_DEFAULTS, "bandwidth_scales": HOLE_BANDWIDTH_SCALES},
+        "hole": {**HOLE_DEFAULTS, "bandwidth_scales": HOLE_BANDWIDTH_SCALES,
+                 "local_features": "quadratic"},
         "hole_toolbox": HOLE_DEFAULTS,
     }
     diagnostic_keys: ClassVar[tuple[str, ...]] = (
