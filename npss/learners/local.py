@@ -2,8 +2,9 @@
 (Alg. 3); docs/algorithms.md, sections 6, 7 and 8.1.
 
 Both answer every query context c* the same way: the adaptive locality q over the memory, fit
-weights P, a locally weighted Gaussian regression of theta on the context (linear, or with the
-squares of the context coordinates: ``local_features``) with CECER (:mod:`npss.fitting.local_fit`).
+weights P, a locally weighted Gaussian regression of theta on the context (linear, with the
+squares of the context coordinates, or the full quadratic: ``local_features``) with CECER
+(:mod:`npss.fitting.local_fit`).
 They differ only where the paper says they differ:
 
 | learner | fit weights P per query                | where they are computed                     |
