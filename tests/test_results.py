@@ -59,6 +59,61 @@ def test_report_tables_quote_the_summary(task: str) -> None:
         assert r.final_iteration == FINAL_ITERATION[task]
 
 
+def _median_mean(r: pd.Series, phase: str) -> str:
+    return f"{_g(r[phase + '_median_s'], 3)} ({_g(r[phase + '_mean_s'], 3)})"
+
+
+def _summaries() -> dict[str, pd.DataFrame]:
+    paths = {task: RESULTS / task / "summary.csv" for task in TASKS}
+    missing = [str(path) for path in paths.values() if not path.exists()]
+    if missing:
+        pytest.skip(f"{', '.join(missing)} not in this checkout")
+    return {task: pd.read_csv(path).set_index("learner") for task, path in paths.items()}
+
+
+def test_report_claims_tables_quote_the_summaries() -> None:
+    """The tables of the paper's claims 2 (selection time), 3 (total time), 6 (success) and 7
+    (HR-F and HR-T side by side) are the summaries' numbers too."""
+    summaries = _summaries()
+    report = (RESULTS / "REPORT.md").read_text(encoding="utf-8")
+    names = {"hole": "hole", "cart-pole": "cartpole"}
+    learners = {"eager": "eager", "memory": "memory", "hybrid": "hybrid", "C-REPS": "creps"}
+    selection, total = ({label: row for label, row in _table_rows(report, heading, 14).items()
+                         if label} for heading in ("### 2. Parameter-selection time",
+                                                   "### 3. Total time"))
+    assert len(selection) == 6 and len(total) == 8
+    for label, row in selection.items():
+        task, learner = label.split()
+        r = summaries[names[task]].loc[learners[learner]]
+        assert row == f"| {label} | {_median_mean(r, 't_weighting')} | {_median_mean(r, 't_ask')} |"
+    for label, row in total.items():
+        task, learner = label.split()
+        r = summaries[names[task]].loc[learners[learner]]
+        assert row == (f"| {label} | {_median_mean(r, 't_tell')} | {_median_mean(r, 't_ask')} | "
+                       f"{_median_mean(r, 't_iteration')} | {r.wall_time_s:.0f} |")
+    success = {label: row for label, row in
+               _table_rows(report, "### 6. Success rate on hole reaching").items() if label}
+    assert set(success) == set(learners)
+    for learner, key in learners.items():
+        f, t = summaries["hole"].loc[key], summaries["hole_toolbox"].loc[key]
+        cells = [f.final_eval_success_mean, f.final_success_mean, t.final_eval_success_mean,
+                 t.final_success_mean]
+        assert success[learner] == f"| {learner} | " + " | ".join(
+            f"{100 * v:.3g} %" for v in cells) + " |"
+    side = report.split("### 7. HR-F and HR-T side by side", 1)[1].split("\n## ", 1)[0]
+    order = ("memory", "hybrid", "eager", "creps")
+    for label, column, cell in (
+            ("held-out distance [m], memory / hybrid / eager / C-REPS", "final_eval_distance_mean",
+             lambda v: _g(v, 3)),
+            ("exploratory collided", "final_collided_mean", lambda v: f"{100 * v:.3g}"),
+            ("held-out collided", "final_eval_collided_mean", lambda v: f"{100 * v:.3g}"),
+            ("time per iteration, median [s]", "t_iteration_median_s", lambda v: _g(v, 3))):
+        unit = " %" if "collided" in label else ""
+        parts = [" / ".join(cell(summaries[task].loc[k, column]) for k in order) + unit
+                 for task in ("hole", "hole_toolbox")]
+        assert f"| {label} | {parts[0]} | {parts[1]} |" in side, label
+
+
 def test_report_quotes_the_speed_benchmark() -> None:
     """The floor table of REPORT.md is results/speed.csv (``benchmarks/speed.py --csv``)."""
     speed_path = RESULTS / "speed.csv"
@@ -66,7 +121,7 @@ def test_report_quotes_the_speed_benchmark() -> None:
         pytest.skip(f"{speed_path} not in this checkout")
     speed = pd.read_csv(speed_path)
     report = (RESULTS / "REPORT.md").read_text(encoding="utf-8")
-    rows = _table_rows(report, "## Time per iteration against the arithmetic floor", span=20)
+    rows = _table_rows(report, "## Time per iteration against the arithmetic floor", span=30)
     assert set(rows) == set(speed.learner)
     for _, r in speed.iterrows():
         cells = [_g(r[key], 3) for key in ("tell_s", "ask_s", "selection_per_iteration_s",

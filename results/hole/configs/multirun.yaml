@@ -217,7 +217,7 @@ learner:
   return_transform: none
   dual_threads: 1
   gamma_per_dim: 0.02
-  local_features: squares
+  local_features: quadratic
   ridge_scale: 0.0001
   query_chunk: 300
   query_threads: 0
