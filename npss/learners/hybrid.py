@@ -106,7 +106,7 @@ class HybridLearner(LocallyWeightedLearner):
     #: On ``hole`` the local regression is also the full quadratic in the context (the squares
     #: and the three products, ``local_features`` = "quadratic", docs/ablations.md#sec-33): with
     #: the anisotropic kernel its mean bends with the hole's position and depth together. Measured,
-    #: 5 trials x 500 iterations against squares (the studies at 81e3f9c; iteration 500, then the
+    #: 5 trials x 500 iterations against squares (the studies at 4eb35e9; iteration 500, then the
     #: mean over iterations 401-500): held-out success 0.094 against 0.002 (0.090 against
     #: 0.0016), held-out distance 0.0109 m against 0.0144 m (0.0111 against 0.0130), exploratory
     #: collisions 0.091 against 0.102 (0.104 against 0.121), exploratory return -9.1 against
