@@ -24,11 +24,11 @@ def _g(value: float, digits: int) -> str:
 
 
 def _table_rows(report: str, heading: str, span: int = 12) -> dict[str, str]:
-    """learner -> table row within ``span`` lines below ``heading`` in REPORT.md."""
+    """learner -> table row within ``span`` lines below ``heading`` in REPORT.md (header rows,
+    whose first cell is "learner" or empty, left out)."""
     lines = report.split(heading, 1)[1].splitlines()
-    rows = [line for line in lines[:span]
-            if line.startswith("| ") and not line.startswith("| learner")]
-    return {row.split("|")[1].strip(): row for row in rows}
+    rows = {line.split("|")[1].strip(): line for line in lines[:span] if line.startswith("| ")}
+    return {label: row for label, row in rows.items() if label not in ("", "learner")}
 
 
 @pytest.mark.parametrize("task", TASKS)
@@ -78,9 +78,8 @@ def test_report_claims_tables_quote_the_summaries() -> None:
     report = (RESULTS / "REPORT.md").read_text(encoding="utf-8")
     names = {"hole": "hole", "cart-pole": "cartpole"}
     learners = {"eager": "eager", "memory": "memory", "hybrid": "hybrid", "C-REPS": "creps"}
-    selection, total = ({label: row for label, row in _table_rows(report, heading, 14).items()
-                         if label} for heading in ("### 2. Parameter-selection time",
-                                                   "### 3. Total time"))
+    selection = _table_rows(report, "### 2. Parameter-selection time", 14)
+    total = _table_rows(report, "### 3. Total time", 14)
     assert len(selection) == 6 and len(total) == 8
     for label, row in selection.items():
         task, learner = label.split()
@@ -91,8 +90,7 @@ def test_report_claims_tables_quote_the_summaries() -> None:
         r = summaries[names[task]].loc[learners[learner]]
         assert row == (f"| {label} | {_median_mean(r, 't_tell')} | {_median_mean(r, 't_ask')} | "
                        f"{_median_mean(r, 't_iteration')} | {r.wall_time_s:.0f} |")
-    success = {label: row for label, row in
-               _table_rows(report, "### 6. Success rate on hole reaching").items() if label}
+    success = _table_rows(report, "### 6. Success rate on hole reaching")
     assert set(success) == set(learners)
     for learner, key in learners.items():
         f, t = summaries["hole"].loc[key], summaries["hole_toolbox"].loc[key]
