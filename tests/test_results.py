@@ -31,12 +31,21 @@ def _table_rows(report: str, heading: str, span: int = 12) -> dict[str, str]:
     return {label: row for label, row in rows.items() if label not in ("", "learner")}
 
 
+def _median_mean(r: pd.Series, phase: str) -> str:
+    return f"{_g(r[phase + '_median_s'], 3)} ({_g(r[phase + '_mean_s'], 3)})"
+
+
+def _summary(task: str) -> pd.DataFrame:
+    """results/<task>/summary.csv indexed by learner; skips the test if it is not checked out."""
+    path = RESULTS / task / "summary.csv"
+    if not path.exists():
+        pytest.skip(f"{path} not in this checkout")
+    return pd.read_csv(path).set_index("learner")
+
+
 @pytest.mark.parametrize("task", TASKS)
 def test_report_tables_quote_the_summary(task: str) -> None:
-    summary_path = RESULTS / task / "summary.csv"
-    if not summary_path.exists():
-        pytest.skip(f"{summary_path} not in this checkout")
-    summary = pd.read_csv(summary_path).set_index("learner")
+    summary = _summary(task)
     report = (RESULTS / "REPORT.md").read_text(encoding="utf-8")
     learning = _table_rows(report, f"### {task}: learning")
     times = _table_rows(report, f"### {task}: time per iteration")
@@ -52,29 +61,16 @@ def test_report_tables_quote_the_summary(task: str) -> None:
         for cell in expected:
             assert cell in learning[learner], (task, learner, cell)
         for phase in ("t_weighting", "t_fitting", "t_ask", "t_tell", "t_iteration"):
-            cell = (f"{_g(r[phase + '_median_s'], 3)} ({_g(r[phase + '_mean_s'], 3)})")
-            assert cell in times[learner], (task, learner, phase)
+            assert _median_mean(r, phase) in times[learner], (task, learner, phase)
         assert f"| {_g(r.wall_time_s, 5)} |" in times[learner]
         assert r.trials == 5 and r.incomplete_trials == 0 and math.isfinite(r.wall_time_s)
         assert r.final_iteration == FINAL_ITERATION[task]
 
 
-def _median_mean(r: pd.Series, phase: str) -> str:
-    return f"{_g(r[phase + '_median_s'], 3)} ({_g(r[phase + '_mean_s'], 3)})"
-
-
-def _summaries() -> dict[str, pd.DataFrame]:
-    paths = {task: RESULTS / task / "summary.csv" for task in TASKS}
-    missing = [str(path) for path in paths.values() if not path.exists()]
-    if missing:
-        pytest.skip(f"{', '.join(missing)} not in this checkout")
-    return {task: pd.read_csv(path).set_index("learner") for task, path in paths.items()}
-
-
 def test_report_claims_tables_quote_the_summaries() -> None:
     """The tables of the paper's claims 2 (selection time), 3 (total time), 6 (success) and 7
     (HR-F and HR-T side by side) are the summaries' numbers too."""
-    summaries = _summaries()
+    summaries = {task: _summary(task) for task in TASKS}
     report = (RESULTS / "REPORT.md").read_text(encoding="utf-8")
     names = {"hole": "hole", "cart-pole": "cartpole"}
     learners = {"eager": "eager", "memory": "memory", "hybrid": "hybrid", "C-REPS": "creps"}
