@@ -213,14 +213,21 @@ class EagerConfig(GlobalWeightingConfig):
     0.330 m); hole_toolbox (trial 0) 0.023 against 0.172 exploratory collisions, held-out return
     -6.2e4 against -1.2e5 at 0.607 m against 0.487 m; cart-pole 499.8 (5 trials) against
     500.0."""
-    gamma_per_dim: float = 0.01
+    gamma_per_dim: float = 0.001
     """Entropy drop per iteration of the controlled exploration, gamma = gamma_per_dim * D nats
-    (0.3 for the 30-D hole task). Default (not from the paper), measured (docs/ablations.md,
-    sections 6 and 10): the realised drop is gamma (0.60 of 0.6 at 0.02 on the hole task, 0.080
-    of 0.08 on cart-pole, where the final exploratory return rose from 413.6 to 500.0 with the
-    control). With the "posterior" exploration shape, 0.01 against 0.02 (hole, 2 trials x 500
-    iterations): held-out distance 0.317 m against 0.526 m at the same exploratory collision rate
-    (0.17 / 0.18) and return (-17.6 / -18.1); cart-pole 500.0 in both trials."""
+    (0.03 for the 30-D hole task, 15 nats over 500 iterations). Default (not from the paper),
+    measured (docs/ablations.md, sections 6, 10 and 39): the realised drop is gamma (0.60 of 0.6
+    at 0.02 on the hole task). The exploration's entropy need not fall for the eager learner's
+    exploratory collisions to fall (the shape R and the GP variance move it, and the falling
+    ``epsilon_final`` widens the margin); a contraction of 0.3 nats per iteration (0.01) shrinks
+    the exploration geometrically and stalls the mean at ~0.3 m. 0.001 against 0.01 (hole, 5
+    trials x 500 iterations, iteration 500): held-out distance 0.108 m against 0.374 m (closer in
+    every trial), held-out collisions 0.006 against 0.008, held-out return -0.62 against -0.99,
+    exploratory return -4.5 against -2.9 (collisions 0.045 against 0.027); anything from 0 to
+    0.003 ended about as close on 2 trials (0.09-0.15 m), 0.005 and above further.
+    ``hole_toolbox`` (2 trials): 0.25 m against 0.61 m, held-out return -1.8e4 against -6.0e4.
+    Cart-pole (5 trials): final exploratory return 493.4 against 500.0 (the exploration left
+    wider), held-out 500 in both."""
     gp_threads: int = 1
     """BLAS threads for ML-II on the subsample and for the sparse GP's fit and predictions;
     default 1: on the 2-core machine one NLML evaluation (n = 1000) took 0.06 s with 1 thread and
