@@ -94,7 +94,7 @@ learner_options:
   exploration_shape: posterior
   shape_bandwidth: 0.25
   gp_prior_mean: squares
-  gamma_per_dim: 0.01
+  gamma_per_dim: 0.001
   gp_threads: 1
   gp_solve_threads: 2
 schedule:
