@@ -59,6 +59,7 @@ def test_a_learner_s_task_defaults_apply_under_the_user_s_options() -> None:
     assert toolbox["bandwidth_scales"] is None and toolbox["local_features"] == "squares"
     cartpole = compose_run_config(["learner=hybrid", "task=cartpole"]).learner_options
     assert (cartpole["local_features"], cartpole["epsilon_final"]) == ("linear", 0.0)
+    assert (cartpole["gamma_per_dim"], hole["gamma_per_dim"]) == (0.04, 0.02)
     mine = compose_run_config(["learner=hybrid", "task=hole", "learner.local_features=linear"])
     assert (mine.learner_options["local_features"], mine.learner_options["epsilon_final"]) == (
         "linear", 0.15)

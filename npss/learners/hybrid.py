@@ -116,10 +116,16 @@ class HybridLearner(LocallyWeightedLearner):
     #: as close at 500 with held-out collisions 0.008 / 0.016 against 0.005 / 0.006 over the
     #: last 100 iterations), nor for the memory learner (0.094 / 0.144 m at 500 against 0.049 /
     #: 0.033 m).
+    #: On ``cartpole`` CECER's bound is the memory learner's generic 0.04 nats per parameter
+    #: (``gamma_per_dim``, against the generic 0.02; docs/ablations.md#sec-40): the final
+    #: exploratory return measures the exploration noise left after 100 iterations. Measured, 4
+    #: seeds x 5 trials: 497.4, 489.0, 496.1, 498.4 against 489.3, 486.2, 492.2, 491.1 (higher
+    #: with every seed), held-out 497.6-500.0 against 497.9-499.9.
     task_defaults: ClassVar[dict[str, dict[str, Any]]] = {
         "hole": {**HOLE_DEFAULTS, "bandwidth_scales": HOLE_BANDWIDTH_SCALES,
                  "local_features": "quadratic"},
         "hole_toolbox": HOLE_DEFAULTS,
+        "cartpole": {"gamma_per_dim": 0.04},
     }
     diagnostic_keys: ClassVar[tuple[str, ...]] = (
         GlobalWeighting.diagnostic_keys
