@@ -65,7 +65,7 @@ learner_options:
   ess_factor: 10.0
   return_transform: none
   dual_threads: 1
-  gamma_per_dim: 0.02
+  gamma_per_dim: 0.04
   local_features: linear
   ridge_scale: 0.0001
   query_chunk: 300
