@@ -225,7 +225,8 @@ class EagerConfig(GlobalWeightingConfig):
     every trial), held-out collisions 0.006 against 0.008, held-out return -0.62 against -0.99,
     exploratory return -4.5 against -2.9 (collisions 0.045 against 0.027); anything from 0 to
     0.003 ended about as close on 2 trials (0.09-0.15 m), 0.005 and above further.
-    ``hole_toolbox`` (2 trials): 0.25 m against 0.61 m, held-out return -1.8e4 against -6.0e4.
+    ``hole_toolbox`` (5 trials, the studies): 0.246 m against 0.627 m, held-out return -1.67e4
+    against -6.43e4.
     Cart-pole (5 trials): final exploratory return 493.4 against 500.0 (the exploration left
     wider), held-out 500 in both."""
     gp_threads: int = 1
