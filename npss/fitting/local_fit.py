@@ -75,7 +75,8 @@ class LocalFitConfig:
 
     gamma_per_dim: float = 0.02
     """CECER entropy reduction per update, gamma = gamma_per_dim * D nats (0.6 for the 30-D hole
-    task, 0.08 for the 4-D cart-pole policy). Default (not from the paper), measured
+    task, 0.08 for the 4-D cart-pole policy; the hybrid's cart-pole default is 0.04,
+    ``HybridLearner.task_defaults``). Default (not from the paper), measured
     (docs/ablations.md): with the default whole-memory reference the realised drop is ~0.11
     nats per iteration of 0.6 on the hole task; against the previous policy
     (``entropy_reference`` = previous, ``entropy_target`` = entropy) it follows gamma where
