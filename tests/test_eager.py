@@ -196,10 +196,12 @@ def test_local_shape_follows_the_context(rng):
 def test_sparse_policy_approximates_the_exact_one_and_repeats_itself(rng):
     """Same memory, same ML-II: the sparse GP with m = 32 of n = 300 inducing contexts gives
     nearly the exact learner's proposals (GP variances: the diagonal shape), and two sparse
-    learners give identical numbers."""
+    learners give identical numbers. Lengthscales from 1 (not the default 2), at which 32
+    inducing contexts do not yet span the kernel exactly."""
+    short = {"gp_lengthscale_bounds": (1.0, 20.0), "gp_lengthscale_start": 1.0}
     task, exact, samples = make(rng, n=300, gp_method="exact", gp_variance_landmarks=0,
-                                exploration_shape="diagonal")
-    options = {**SMALL, "gp_method": "sparse", "gp_inducing_points": 32,
+                                exploration_shape="diagonal", **short)
+    options = {**SMALL, **short, "gp_method": "sparse", "gp_inducing_points": 32,
                "gp_inducing_tolerance": 0.0, "exploration_shape": "diagonal"}
     sparse = [npss.make_learner("eager", task, **options) for _ in range(2)]
     told = [learner.tell(samples) for learner in (exact, *sparse)]

@@ -87,20 +87,25 @@ FALLBACKS = ("none", "previous hyperparameters", "previous policy", "initial dis
 class EagerConfig(GlobalWeightingConfig):
     """Global-dual fields (inherited) plus the GP policy; all defaults are not from the paper."""
 
-    gp_lengthscale_bounds: tuple[float, float] = (1.0, 20.0)
+    gp_lengthscale_bounds: tuple[float, float] = (2.0, 20.0)
     """ML-II bounds of every lengthscale (standardised context units). Not the usual small
     lower bound (0.05): ML-II drove every lengthscale to its lower bound in every measured
     run (bounds 0.05, 0.25, 0.5, 1): with the noise sigma_n^2 / d, a vanishing lengthscale turns
     K_f into weight-independent white noise, which the marginal likelihood prefers. The lower
     bound is thus in effect the lengthscale; at 0.05 the policy learnt no context dependence
-    (quadratic task, 25 iterations: held-out return -4.8 -> -2.8, at 1.0: -4.8 -> -0.3). 1.0 is
-    also the fallback l_V of the weighting."""
+    (quadratic task, 25 iterations: held-out return -4.8 -> -2.8, at 1.0: -4.8 -> -0.3).
+    Default 2.0 rather than 1.0, measured (docs/ablations.md#sec-41, hole, 3 seeds x 5 trials x
+    500 iterations): held-out distance 0.119 m against 0.142 m at iteration 500 (closer in 12 of
+    15 trials) and about half as far at iteration 150 in all 15 (the weighted quadratic prior
+    mean carries the context dependence; a more flexible residual slows the mean early); at 4.0
+    the same as at 2.0, at 0.5 further (sec. 39). Cart-pole 490.1 against 493.4 (5 trials)."""
     gp_signal_std_bounds: tuple[float, float] = (0.05, 10.0)
     """ML-II bounds of s_f (units of the standardised theta); docs/algorithms.md#sec-5.7."""
     gp_noise_std_bounds: tuple[float, float] = (1e-3, 2.0)
     """ML-II bounds of sigma_n; docs/algorithms.md#sec-5.7 (keeps K_y conditioned)."""
-    gp_lengthscale_start: float = 1.0
-    """First-iteration lengthscales, then warm start; docs/algorithms.md#sec-5.7."""
+    gp_lengthscale_start: float = 2.0
+    """First-iteration lengthscales (the lower bound), then warm start;
+    docs/algorithms.md#sec-5.7."""
     gp_signal_std_start: float = 1.0
     """First-iteration s_f, then warm start; docs/algorithms.md#sec-5.7."""
     gp_noise_std_start: float = 0.5
@@ -192,7 +197,7 @@ class EagerConfig(GlobalWeightingConfig):
     context dependence of theta), or "squares", the same fit on the standardised context and the
     square of each coordinate (the local fit's ``local_features`` = "squares"), so that the prior
     mean bends with the hole's geometry. Default (not from the paper), measured
-    (docs/ablations.md): the GP's lengthscales sit at their lower bound (1 standardised unit,
+    (docs/ablations.md): the GP's lengthscales sit at their lower bound (then 1 standardised unit,
     ~0.58 m of hole position) and pull the mean towards its prior, while the optimal parameters
     change strongly with the hole position. "linear" against "constant": held-out distance on the
     hole task 0.626 m at iteration 140 against 0.819 m at 150 (1 trial each), cart-pole 500.0 (2
