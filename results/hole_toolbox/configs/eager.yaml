@@ -92,7 +92,7 @@ learner_options:
   return_transform: none
   dual_threads: 1
   gp_lengthscale_bounds:
-  - 1.0
+  - 2.0
   - 20.0
   gp_signal_std_bounds:
   - 0.05
@@ -100,7 +100,7 @@ learner_options:
   gp_noise_std_bounds:
   - 0.001
   - 2.0
-  gp_lengthscale_start: 1.0
+  gp_lengthscale_start: 2.0
   gp_signal_std_start: 1.0
   gp_noise_std_start: 0.5
   gp_maxiter: 20
