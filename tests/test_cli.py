@@ -72,6 +72,9 @@ def test_a_learner_s_task_defaults_apply_under_the_user_s_options() -> None:
     assert (memory["epsilon"], memory["epsilon_final"]) == (1.0, 0.15)
     memory = compose_run_config(["learner=memory", "task=cartpole"]).learner_options
     assert (memory["epsilon"], memory["epsilon_final"]) == (0.5, 0.0)
+    eager = {task: compose_run_config(["learner=eager", f"task={task}"]).learner_options
+             for task in ("hole", "hole_toolbox", "cartpole")}
+    assert [eager[task]["epsilon_final"] for task in eager] == [0.075, 0.05, 0.05]
 
 
 @pytest.mark.parametrize(

@@ -217,7 +217,7 @@ class EagerConfig(GlobalWeightingConfig):
     held-out return -0.5 against -10.2, at a held-out distance 21 % longer (0.399 m against
     0.330 m); hole_toolbox (trial 0) 0.023 against 0.172 exploratory collisions, held-out return
     -6.2e4 against -1.2e5 at 0.607 m against 0.487 m; cart-pole 499.8 (5 trials) against
-    500.0."""
+    500.0. On ``hole`` 0.075 (``EagerLearner.task_defaults``, docs/ablations.md#sec-42)."""
     gamma_per_dim: float = 0.001
     """Entropy drop per iteration of the controlled exploration, gamma = gamma_per_dim * D nats
     (0.03 for the 30-D hole task, 15 nats over 500 iterations). Default (not from the paper),
@@ -430,6 +430,16 @@ class EagerLearner(Learner):
 
     name: ClassVar[str] = "eager"
     Config: ClassVar[type] = EagerConfig
+    #: On ``hole`` the global KL bound falls to 0.075 instead of 0.05 (docs/ablations.md#sec-42).
+    #: Measured, seeds 0, 1 and 2 x 5 trials x 500 iterations, against 0.05: held-out distance
+    #: 0.084 / 0.086 / 0.097 m against 0.109 / 0.133 / 0.116 m (closer in all 15 trials), at the
+    #: price of more collisions (exploratory 6.0 / 6.0 / 5.4 % against 4.6 / 4.5 / 3.7 %,
+    #: held-out 2.8 / 3.6 / 2.2 % against 0.6 / 1.4 / 2.0 %) and a lower exploratory return
+    #: (-6.0 / -6.1 / -5.4 against -4.6 / -4.5 / -3.8, still above the -8.2 start). 0.10 comes
+    #: closer still (0.067 / 0.084 / 0.082 m) with more collisions (6.7-7.3 %, held-out 2.4-5.2 %)
+    #: and returns of -6.7 to -7.3. Not measured over whole studies on ``hole_toolbox`` and
+    #: cart-pole, which keep 0.05.
+    task_defaults: ClassVar[dict[str, dict[str, Any]]] = {"hole": {"epsilon_final": 0.075}}
     diagnostic_keys: ClassVar[tuple[str, ...]] = (
         GlobalWeighting.diagnostic_keys
         + ("gp_signal_std", "gp_noise_std", "gp_nlml", "gp_iters", "gp_evals", "gp_converged",
