@@ -437,8 +437,9 @@ class EagerLearner(Learner):
     #: held-out 2.8 / 3.6 / 2.2 % against 0.6 / 1.4 / 2.0 %) and a lower exploratory return
     #: (-6.0 / -6.1 / -5.4 against -4.6 / -4.5 / -3.8, still above the -8.2 start). 0.10 comes
     #: closer still (0.067 / 0.084 / 0.082 m) with more collisions (6.7-7.3 %, held-out 2.4-5.2 %)
-    #: and returns of -6.7 to -7.3. Not measured over whole studies on ``hole_toolbox`` and
-    #: cart-pole, which keep 0.05.
+    #: and returns of -6.7 to -7.3 (-8.0 to -8.1 over iterations 401-500, at the start). On
+    #: ``hole_toolbox`` 0.075 also brings the mean closer (0.099 m against 0.14 m, seeds 0 and 1)
+    #: and lowers every return, the paper's measure there, so it keeps 0.05, as cart-pole does.
     task_defaults: ClassVar[dict[str, dict[str, Any]]] = {"hole": {"epsilon_final": 0.075}}
     diagnostic_keys: ClassVar[tuple[str, ...]] = (
         GlobalWeighting.diagnostic_keys

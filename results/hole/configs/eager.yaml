@@ -46,7 +46,7 @@ task_options:
   chunk_episodes: 128
 learner_options:
   epsilon: 0.5
-  epsilon_final: 0.05
+  epsilon_final: 0.075
   epsilon_decay_iterations: 500
   features: nystrom
   nystrom_size: 500
