@@ -17,6 +17,22 @@ from npss.cli.compose import ConfigError, boolean, compose_run_config, key_value
 RESUME_OPTIONS = ("jobs", "progress")
 
 
+def stored_objective(run_dir: Path) -> str:
+    """The objective a resumed run writes to ``objective.json`` at its end: the one its own
+    command chose (``objective=`` in Hydra's record of the overrides), else the default."""
+    import yaml
+
+    from npss.experiment.objective import DEFAULT_OBJECTIVE
+
+    recorded = run_dir / ".hydra" / "overrides.yaml"
+    if recorded.exists():
+        for o in yaml.safe_load(recorded.read_text()) or []:
+            prefix, key, value = key_value(str(o))
+            if key == "objective" and not prefix and value:
+                return value.strip("'\"")
+    return DEFAULT_OBJECTIVE
+
+
 def resume_config(run_dir: Path, overrides: list[str]) -> Any:
     """The RunConfig to continue ``run_dir`` with; a ConfigError if the folder cannot be
     resumed or ``overrides`` would change a result."""

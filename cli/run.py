@@ -27,7 +27,7 @@ from npss.cli.compose import (
     key_value,
 )
 from npss.cli.preflight import PreflightError, check_job_folder, check_sweeper_params, job_folder
-from npss.cli.resume import resume_config
+from npss.cli.resume import resume_config, stored_objective
 
 EXIT_INTERRUPTED = 130
 _INFO_FLAGS = ("--help", "-h", "--hydra-help", "--info", "-i", "--cfg", "-c",
@@ -196,7 +196,9 @@ def _resume_dir(value: str | None) -> Path | None:
 
 
 def _resume_run(run_dir: Path, config: Any) -> None:
-    """Continue ``run_dir`` with the checked ``config``; run errors end as one line."""
+    """Continue ``run_dir`` with the checked ``config``, then write its ``objective.json`` as
+    a CLI run does at its end; run errors end as one line."""
+    from npss.experiment.objective import write_objective
     from npss.experiment.runner import RunError, resume
     from npss.experiment.trial import TaskFailure
 
@@ -205,6 +207,7 @@ def _resume_run(run_dir: Path, config: Any) -> None:
             resume(run_dir, config)
     except (RunError, TaskFailure) as error:
         _fail(str(error), getattr(error, "exit_code", 1))
+    write_objective(run_dir, stored_objective(run_dir))
 
 
 if __name__ == "__main__":

@@ -49,6 +49,26 @@ def test_the_objective_is_written_into_the_run_folder(quadratic_run: Path) -> No
                       "trials": 2}
 
 
+def test_a_resumed_cli_run_writes_the_objective_its_command_chose(tmp_path: Path) -> None:
+    """``npss-run resume=<folder>`` ends like a run: objective.json, with the objective of the
+    run's own command, both after recomputing iterations and for a run already finished."""
+    out = tmp_path / "run"
+    command = [sys.executable, "-m", "npss.cli.run", "task=quadratic", "learner=memory",
+               "schedule=smoke", "trials=1", "objective=final_return", f"hydra.run.dir={out}"]
+    assert subprocess.run(command, capture_output=True, timeout=300).returncode == 0
+    original = json.loads((out / "objective.json").read_text())
+    assert original["objective"] == "final_return"
+    resume = [sys.executable, "-m", "npss.cli.run", f"resume={out}", "progress=false"]
+    for torn in (True, False):  # an interrupted last iteration, then a finished run
+        (out / "objective.json").unlink()
+        if torn:
+            newest = out / "checkpoints" / "trial_000.npz"
+            newest.write_bytes(newest.read_bytes()[:100])
+        done = subprocess.run(resume, capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr
+        assert json.loads((out / "objective.json").read_text()) == original
+
+
 def test_unknown_or_unavailable_objectives_are_refused() -> None:
     with pytest.raises(ValueError, match="objective must be one of"):
         check_objective("best", ("steps",))
