@@ -151,6 +151,14 @@ def test_faulty_episodes_can_be_dropped_and_counted(tmp_path: Path) -> None:
     assert (df.rollouts.diff().dropna() <= config.schedule.per_iteration).all()
 
 
+def test_dropping_every_episode_stops_with_one_line_naming_the_iteration(tmp_path: Path) -> None:
+    config = tiny_config(task="faulty_quadratic", on_bad_return="drop",
+                         task_options={"fault": "nan", "fault_after": -1e9})
+    with pytest.raises(TaskFailure, match=r"trial 0, iteration 1: the memory holds 0 sample"):
+        run(config, tmp_path / "run")
+    assert results(tmp_path / "run").dropped_episodes.tolist() == [config.schedule.initial]
+
+
 def test_every_mcap_message_fits_its_channel_schema(tmp_path: Path) -> None:
     """Dropped episodes (null returns) and a run without held-out contexts (null held-out
     returns) included: a reader that validates against the embedded schemas accepts the log."""

@@ -122,6 +122,17 @@ def _rollout_one_by_one(
     return Episodes(returns, details), np.isfinite(returns)
 
 
+def _check_memory(memory: Samples, where: str) -> None:
+    """A TaskFailure (one line) if ``on_bad_return=drop`` has left the memory too small for a
+    learner's ``tell`` (at least 2 samples)."""
+    if len(memory) < 2:
+        raise TaskFailure(
+            f"{where}: the memory holds {len(memory)} sample(s), since on_bad_return=drop "
+            "dropped every episode whose return was not finite, and a learner needs at least 2; "
+            "check the task (on_bad_return=stop names the first bad episode)"
+        )
+
+
 def _json_list(values: np.ndarray) -> list[Any]:
     """A JSON-safe list: non-finite floats (dropped episodes) become None."""
     values = np.asarray(values)
@@ -153,6 +164,7 @@ def run_trial(
         where = f"trial {trial}, iteration {iteration}"
         row: dict[str, float] = dict.fromkeys(TIME_KEYS, 0.0)
         if memory is not None:
+            _check_memory(memory, where)
             told = learner.tell(memory)
             row.update(told)
         t_tell = time.perf_counter() - start
