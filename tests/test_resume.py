@@ -109,6 +109,29 @@ def test_sigkill_of_parallel_run_then_resume_is_identical(tmp_path: Path, refere
     assert_same_run(out, reference)
 
 
+@pytest.mark.slow
+def test_workers_exit_when_their_parent_is_killed(tmp_path: Path) -> None:
+    """SIGKILL of the parent alone: its workers notice, and exit without waiting to flush what
+    they had queued for it (nobody will read it), so no process of the run lingers. The steps
+    are large (D = 60: ~0.9 MB of covariances each), so the queue's pipe is full when it dies."""
+    out = tmp_path / "run"
+    config = slow_config(jobs=2, task_options={"param_dim": 60, "delay": 0.05})
+    process = start("run", out, config)
+    wait_for_rows(out, 6)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(process.pid, 0)  # any process left in the run's group?
+        except ProcessLookupError:
+            break
+        time.sleep(0.1)
+    else:
+        os.killpg(process.pid, signal.SIGKILL)
+        raise AssertionError("worker processes outlived their killed parent by 30 s")
+
+
 def test_resuming_a_finished_run_does_nothing(
     tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:

@@ -301,8 +301,9 @@ def _worker(
         with threadpool_limits(threads):
             for step in run_trial(config, trial, state):
                 while True:
-                    if os.getppid() != parent:  # the parent died: stop, do not linger
-                        return
+                    if os.getppid() != parent:  # the parent died: stop, do not linger,
+                        out.cancel_join_thread()  # nor wait at exit to flush what nobody
+                        return                    # will read (the pipe may be full)
                     try:
                         out.put(("step", step), timeout=1.0)
                         break
