@@ -80,8 +80,12 @@ def check_job_folder(folder: Path, config: Any, resume: str | None, multirun: bo
                                  f"({differences}); use a new {key}")
         return
     if holds_run(folder):
-        hint = ("re-run the sweep with resume=auto to continue its jobs" if multirun else
-                f"continue it with npss-run resume={folder}")
+        if not (folder / CONFIG_NAME).exists():
+            hint = "it has no config.yaml, so it cannot be continued; use a new folder"
+        elif multirun:
+            hint = "re-run the sweep with resume=auto to continue its jobs"
+        else:
+            hint = f"continue it with npss-run resume={folder}"
         raise PreflightError(f"{folder} already holds a run; {hint}")
 
 

@@ -43,6 +43,11 @@ def resume_config(run_dir: Path, overrides: list[str]) -> Any:
         stored = load_config(run_dir)
     except RunError as error:
         raise ConfigError(str(error), getattr(error, "exit_code", 1)) from None
+    for o in overrides:
+        prefix, key, _ = key_value(o)
+        if key.split(".")[0] == "hydra" or key.startswith("hydra/"):
+            raise ConfigError(f"{prefix}{key}: a run resumes in its own folder with its own "
+                              f"settings; leave out hydra options when resuming {run_dir}")
     result_keys = [o for o in overrides if key_value(o)[1] not in NON_RESULT_KEYS]
     restated = _restated(run_dir, stored, result_keys) if result_keys else stored
     options = _options([o for o in overrides if o not in result_keys], stored)

@@ -95,6 +95,10 @@ def _check_printed(overrides: list[str], multirun: bool) -> None:
     """``--cfg`` prints one job's config: it must compose and validate like a run."""
     if multirun:
         raise ConfigError("--cfg prints one job's config: leave out -m (--multirun)")
+    resume_value = _resume_value(overrides)
+    if resume_value not in (None, "auto"):
+        raise ConfigError(f"--cfg prints a new run's config; the run in {resume_value} "
+                          f"continues with its own, {Path(resume_value) / 'config.yaml'}")
     for job in expand(overrides, multirun=False):
         compose_run_config(job)
 
@@ -102,6 +106,11 @@ def _check_printed(overrides: list[str], multirun: bool) -> None:
 def _preflight(overrides: list[str], multirun: bool, resume_value: str | None) -> None:
     """Compose and validate every job, and check the folder Hydra will give it."""
     _check_results_variable()
+    if resume_value == "auto" and not multirun and not any(
+            key_value(o)[1] == "hydra.run.dir" for o in overrides):
+        raise ConfigError("resume=auto continues the jobs of a sweep run again (-m) or a run "
+                          "in a given hydra.run.dir; to continue a run, give its folder: "
+                          "npss-run resume=<run folder>")
     for num, job in enumerate(expand(overrides, multirun=multirun)):
         config, cfg = compose_run_config(job, with_hydra=True)
         check_sweeper_params(cfg)
@@ -190,6 +199,8 @@ def _resume_dir(value: str | None) -> Path | None:
     if value is None or value == "auto":
         return None
     path = Path(value)
+    if path.name == CONFIG_NAME and path.is_file():
+        raise ConfigError(f"resume={value}: give the run folder, resume={path.parent}")
     if not (path / CONFIG_NAME).exists():
         raise ConfigError(f"resume={value}: not an npss run folder (no config.yaml)")
     return path

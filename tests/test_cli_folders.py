@@ -84,6 +84,7 @@ def test_an_empty_results_variable_is_refused(tmp_path: Path) -> None:
     (["--cfg", "job", "learner.epsilon=-1"], ("learner.epsilon",)),
     (["--cfg", "job", "-m", "seed=0,1"], ("--cfg", "-m")),
     (["resume=auto", "resume=auto"], ("resume", "once")),
+    (["resume=auto"], ("resume=auto", "resume=<run folder>")),  # no sweep, no hydra.run.dir
 ])
 def test_more_bad_inputs_are_one_line(tmp_path: Path, args: list[str],
                                       words: tuple[str, ...]) -> None:
@@ -107,11 +108,26 @@ def finished(tmp_path_factory: pytest.TempPathFactory) -> Path:
     ("+jobs=2", ("jobs=<value>",)),
     ("~progress", ("progress=<value>",)),
     ("objective=final_return", ("objective", "only jobs, progress")),
+    ("hydra.run.dir=elsewhere", ("hydra.run.dir", "its own folder")),
+    ("--cfg", ("--cfg", "config.yaml")),
 ])
 def test_resume_options_are_checked(finished: Path, option: str, words: tuple[str, ...]) -> None:
     before = snapshot(finished)
     one_line(npss_run(f"resume={finished}", option, cwd=finished.parent), *words)
     assert snapshot(finished) == before
+
+
+def test_resume_names_the_folder_when_given_its_config_file(finished: Path) -> None:
+    one_line(npss_run(f"resume={finished / 'config.yaml'}", cwd=finished.parent),
+             f"resume={finished}")
+
+
+def test_a_folder_with_logs_but_no_config_is_not_offered_for_resuming(tmp_path: Path) -> None:
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "iterations.csv").write_text("trial,iteration\n")
+    one_line(npss_run(f"hydra.run.dir={run_dir}", *SMOKE, cwd=tmp_path), "already holds a run",
+             "no config.yaml", "new folder")
 
 
 def test_resuming_a_run_started_from_python_with_its_settings_restated(tmp_path: Path) -> None:
