@@ -91,9 +91,11 @@ def check_job_folder(folder: Path, config: Any, resume: str | None, multirun: bo
 
 def check_sweeper_params(cfg: Any) -> None:
     """PreflightError for a sweeper parameter (``hydra.sweeper.params``, e.g. of the
-    tpe presets) that is not a key of the composed job config."""
+    tpe presets) that is not a key of the composed job config, an optimisation direction
+    (``hydra.sweeper.direction``) against the objective's, or fewer than one sweeper trial."""
     from omegaconf import OmegaConf
 
+    _check_direction(cfg)
     params = OmegaConf.select(cfg, "hydra.sweeper.params", throw_on_resolution_failure=False)
     if not params:
         return
@@ -104,3 +106,25 @@ def check_sweeper_params(cfg: Any) -> None:
             raise PreflightError(f"hydra.sweeper.params: {key} is not a key of learner="
                                  f"{cfg.learner.name} task={cfg.task.name}; the sweeper would "
                                  "fail in its first job")
+
+
+def _check_direction(cfg: Any) -> None:
+    """An Optuna-style sweeper must optimise the job's ``objective`` the way it is meant
+    (npss.experiment.objective), and run at least one trial."""
+    from omegaconf import OmegaConf
+
+    from npss.experiment.objective import OBJECTIVES
+
+    direction = OmegaConf.select(cfg, "hydra.sweeper.direction", default=None,
+                                 throw_on_resolution_failure=False)
+    objective = OmegaConf.select(cfg, "objective", default=None)
+    if isinstance(direction, str) and objective in OBJECTIVES:
+        wanted = OBJECTIVES[objective].direction
+        if direction.lower() != wanted:
+            raise PreflightError(f"hydra.sweeper.direction={direction}, but objective="
+                                 f"{objective} is to {wanted}: add hydra.sweeper.direction="
+                                 f"{wanted}")
+    n_trials = OmegaConf.select(cfg, "hydra.sweeper.n_trials", default=None,
+                                throw_on_resolution_failure=False)
+    if isinstance(n_trials, int) and n_trials < 1:
+        raise PreflightError(f"hydra.sweeper.n_trials must be >= 1, got {n_trials}")

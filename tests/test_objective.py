@@ -112,3 +112,21 @@ def test_the_tpe_preset_is_reproducible(tmp_path: Path) -> None:
                                        for c in configs]))
         assert best["best_value"] == max(values)
     assert results[0] == results[1]  # same seed, same trials, same numbers
+
+
+@pytest.mark.skipif(importlib.util.find_spec("hydra_plugins.hydra_optuna_sweeper") is None,
+                    reason="the optuna extra is not installed (pip install -e '.[optuna]')")
+@pytest.mark.parametrize(("args", "words"), [
+    (["objective=final_eval_distance"], ("direction=maximize", "direction=minimize")),
+    (["hydra.sweeper.direction=minimize"], ("final_eval_return", "direction=maximize")),
+    (["hydra.sweeper.n_trials=0"], ("hydra.sweeper.n_trials", ">= 1")),
+])
+def test_a_sweeper_against_its_objective_is_one_line_before_any_folder(
+    tmp_path: Path, args: list[str], words: tuple[str, ...]
+) -> None:
+    result = npss_run("-m", "hydra/sweeper=tpe", "learner=hybrid", "task=quadratic",
+                      "schedule=smoke", *args, cwd=tmp_path)
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and all(w in lines[0] for w in words), result.stderr
+    assert not (tmp_path / "results").exists()
