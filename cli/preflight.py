@@ -124,6 +124,11 @@ def _check_direction(cfg: Any) -> None:
             raise PreflightError(f"hydra.sweeper.direction={direction}, but objective="
                                  f"{objective} is to {wanted}: add hydra.sweeper.direction="
                                  f"{wanted}")
+    if direction is not None and objective in OBJECTIVES and OBJECTIVES[
+            objective].column.startswith("eval_") and cfg.schedule.eval_contexts == 0:
+        raise PreflightError(f"objective={objective} reads the held-out evaluation, which "
+                             "schedule.eval_contexts=0 turns off: the sweeper would get no "
+                             "value; use objective=final_return or held-out contexts")
     n_trials = OmegaConf.select(cfg, "hydra.sweeper.n_trials", default=None,
                                 throw_on_resolution_failure=False)
     if isinstance(n_trials, int) and n_trials < 1:

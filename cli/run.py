@@ -161,7 +161,13 @@ def _hydra_main() -> None:
                                 "went on; to finish the sweep, run the same command again with "
                                 "resume=auto") from None
             _fail(str(error), getattr(error, "exit_code", 1))
-        return write_objective(out_dir, cfg.objective)
+        value = write_objective(out_dir, cfg.objective)
+        if value != value:  # NaN: say why objective.json holds no value
+            reason = (" (schedule.eval_contexts=0: no held-out evaluation)"
+                      if cfg.schedule.eval_contexts == 0 else "")
+            print(f"npss-run: note: objective {cfg.objective} has no value{reason}; "
+                  f"{out_dir / 'objective.json'} records null", file=sys.stderr)
+        return value
 
     entry()
 

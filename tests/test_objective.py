@@ -69,6 +69,17 @@ def test_a_resumed_cli_run_writes_the_objective_its_command_chose(tmp_path: Path
         assert json.loads((out / "objective.json").read_text()) == original
 
 
+def test_a_run_without_held_out_evaluation_says_why_its_objective_is_null(
+    tmp_path: Path
+) -> None:
+    result = npss_run("task=quadratic", "learner=creps", "schedule=smoke", "trials=1",
+                      "progress=false", "schedule.eval_contexts=0",
+                      f"hydra.run.dir={tmp_path / 'run'}", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "no value (schedule.eval_contexts=0" in result.stderr
+    assert json.loads((tmp_path / "run" / "objective.json").read_text())["value"] is None
+
+
 def test_unknown_or_unavailable_objectives_are_refused() -> None:
     with pytest.raises(ValueError, match="objective must be one of"):
         check_objective("best", ("steps",))
@@ -120,6 +131,7 @@ def test_the_tpe_preset_is_reproducible(tmp_path: Path) -> None:
     (["objective=final_eval_distance"], ("direction=maximize", "direction=minimize")),
     (["hydra.sweeper.direction=minimize"], ("final_eval_return", "direction=maximize")),
     (["hydra.sweeper.n_trials=0"], ("hydra.sweeper.n_trials", ">= 1")),
+    (["schedule.eval_contexts=0"], ("eval_contexts=0", "objective=final_return")),
 ])
 def test_a_sweeper_against_its_objective_is_one_line_before_any_folder(
     tmp_path: Path, args: list[str], words: tuple[str, ...]
