@@ -148,7 +148,7 @@ def _hydra_main() -> None:
         multirun = HydraConfig.get().mode.name == "MULTIRUN"
         config = from_hydra(cfg)
         try:
-            with _reported(out_dir):
+            with _reported(out_dir, sweep=multirun):
                 if cfg.resume == "auto" and (out_dir / CONFIG_NAME).exists():
                     resume(out_dir, config)  # a re-run sweep: finished jobs are skipped
                 else:
@@ -173,17 +173,21 @@ def _hydra_main() -> None:
 
 
 @contextmanager
-def _reported(out_dir: Path) -> Iterator[None]:
-    """Ctrl-C (once: after saving; twice: at once) ends with the resume command, exit 130."""
+def _reported(out_dir: Path, sweep: bool = False) -> Iterator[None]:
+    """Ctrl-C (once: after saving; twice: at once) ends with the resume command, exit 130; in
+    a sweep, the command that finishes every job (its own resume would leave the others)."""
     from npss.experiment.runner import RunInterrupted
 
+    hint = (f"to finish the sweep (this job, {out_dir.name}, from its last checkpoint, and the "
+            "jobs not started), run the same command again with resume=auto" if sweep else
+            f"continue from the last checkpoint with: npss-run resume={out_dir}")
     try:
         yield
     except KeyboardInterrupt:
-        _fail(f"aborted; continue from the last checkpoint with: npss-run resume={out_dir}",
-              EXIT_INTERRUPTED)
+        _fail(f"aborted; {hint}", EXIT_INTERRUPTED)
     except RunInterrupted as error:
-        _fail(str(error), EXIT_INTERRUPTED)
+        _fail(f"interrupted; every finished iteration is saved; {hint}" if sweep else str(error),
+              EXIT_INTERRUPTED)
 
 
 def _resume_value(overrides: list[str]) -> str | None:

@@ -244,3 +244,17 @@ def test_the_values_of_hydras_flags_are_not_overrides(argv, flags, overrides) ->
     from npss.cli.run import _split_argv
 
     assert _split_argv(argv) == (flags, overrides)
+
+
+@pytest.mark.parametrize("sweep", [False, True])
+def test_ctrl_c_names_the_command_that_continues(tmp_path: Path, sweep: bool,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    """A run's own resume command; in a sweep, the re-run with resume=auto (a job's own resume
+    would leave the jobs not started)."""
+    from npss.cli.run import EXIT_INTERRUPTED, _reported
+
+    with pytest.raises(SystemExit) as info, _reported(tmp_path / "3_job", sweep=sweep):
+        raise KeyboardInterrupt
+    assert info.value.code == EXIT_INTERRUPTED
+    err = capsys.readouterr().err
+    assert ("resume=auto" in err) == sweep and (f"resume={tmp_path / '3_job'}" in err) != sweep
