@@ -111,8 +111,17 @@ def _preflight(overrides: list[str], multirun: bool, resume_value: str | None) -
         raise ConfigError("resume=auto continues the jobs of a sweep run again (-m) or a run "
                           "in a given hydra.run.dir; to continue a run, give its folder: "
                           "npss-run resume=<run folder>")
-    for num, job in enumerate(expand(overrides, multirun=multirun)):
-        config, cfg = compose_run_config(job, with_hydra=True)
+    jobs = list(expand(overrides, multirun=multirun))
+    common = set.intersection(*(set(job) for job in jobs)) if len(jobs) > 1 else set()
+    for num, job in enumerate(jobs):
+        try:
+            config, cfg = compose_run_config(job, with_hydra=True)
+        except ConfigError as error:
+            if len(jobs) == 1:
+                raise
+            varying = " ".join(o for o in job if o not in common)  # what names this job
+            raise ConfigError(f"job {num} [{varying}]: {error}",
+                              getattr(error, "exit_code", EXIT_BAD_CONFIG)) from None
         check_sweeper_params(cfg)
         folder = job_folder(cfg, num, multirun)
         if folder is not None:

@@ -182,6 +182,15 @@ def test_cli_bad_sweep_value_exits_2_before_any_job(tmp_path: Path) -> None:
     assert not (tmp_path / "results").exists()
 
 
+def test_cli_sweep_check_names_the_job_that_fails(tmp_path: Path) -> None:
+    result = npss_run("-m", "task=quadratic,cartpole", "learner=hybrid", "schedule=smoke",
+                      "learner.bandwidth_scales=[1.0,1.0]", "task.context_dim=3", cwd=tmp_path)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("npss-run: error: job 0 [task=quadratic]:")
+    assert not (tmp_path / "results").exists()
+
+
 def test_cli_run_writes_a_run_folder(tmp_path: Path) -> None:
     result = npss_run("task=quadratic", "learner=memory", "schedule=smoke", "trials=2",
                       cwd=tmp_path)
