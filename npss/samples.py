@@ -51,6 +51,25 @@ class Samples:
         for name, value in arrays.items():
             if not np.all(np.isfinite(value)):
                 raise ValueError(f"Samples.{name} contains NaN or infinite values")
+        if getattr(self, "_drawn", False):  # see of_proposals
+            object.__delattr__(self, "_drawn")
+        else:
+            check_covariances(s)
+
+    @classmethod
+    def of_proposals(
+        cls, contexts: Array, thetas: Array, covariances: Array, returns: Array
+    ) -> Samples:
+        """Samples of episodes a learner drew: every check of the constructor except that of the
+        covariances (``check_covariances``, ~10 ms per 600 samples of D = 30), which
+        ``Learner.ask`` factorised to draw the thetas, so they are covariances by construction."""
+        samples = object.__new__(cls)
+        object.__setattr__(samples, "_drawn", True)
+        for name, value in zip(("contexts", "thetas", "covariances", "returns"),
+                               (contexts, thetas, covariances, returns), strict=True):
+            object.__setattr__(samples, name, value)
+        samples.__post_init__()
+        return samples
 
     def __len__(self) -> int:
         return self.returns.shape[0]
@@ -97,6 +116,32 @@ class Samples:
         return Samples(
             self.contexts[-n:], self.thetas[-n:], self.covariances[-n:], self.returns[-n:]
         )
+
+
+def check_covariances(covariances: Array, tolerance: float = 1e-8) -> None:
+    """ValueError naming the first sample whose covariance (n, D, D) is not symmetric (to
+    ``tolerance`` of its largest diagonal entry) or not positive semi-definite (its smallest
+    eigenvalue below -``tolerance`` times its largest)."""
+    if covariances.shape[0] == 0:
+        return
+    scale = np.abs(np.diagonal(covariances, axis1=1, axis2=2)).max(axis=1)
+    asymmetry = np.abs(covariances - covariances.transpose(0, 2, 1)).max(axis=(1, 2))
+    bad = np.flatnonzero(asymmetry > tolerance * scale)
+    if bad.size:
+        i = int(bad[0])
+        raise ValueError(f"Samples.covariances[{i}] is not symmetric (largest |S - S^T| "
+                         f"{asymmetry[i]:.3g}, largest diagonal entry {scale[i]:.3g})")
+    try:
+        np.linalg.cholesky(covariances)  # the fast path: all positive definite
+        return
+    except np.linalg.LinAlgError:
+        pass
+    eigenvalues = np.linalg.eigvalsh(covariances)
+    bad = np.flatnonzero(eigenvalues[:, 0] < -tolerance * np.abs(eigenvalues).max(axis=1))
+    if bad.size:
+        i = int(bad[0])
+        raise ValueError(f"Samples.covariances[{i}] is not positive semi-definite (smallest "
+                         f"eigenvalue {eigenvalues[i, 0]:.3g})")
 
 
 def _frozen(array: Array) -> Array:

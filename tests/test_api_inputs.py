@@ -82,3 +82,20 @@ def test_huge_returns_standardise_like_scaled_ones() -> None:
     centred = small - small.mean()
     np.testing.assert_array_equal(standardise_returns(small)[0],
                                   centred / np.sqrt(np.mean(centred**2)))
+
+
+@pytest.mark.parametrize(("change", "words"), [
+    (lambda s: -s, ("covariances[0]", "positive semi-definite")),
+    (lambda s: s + np.triu(np.full(s.shape[1:], 0.1), 1), ("covariances[0]", "not symmetric")),
+])
+def test_samples_refuse_covariances_that_are_not_covariances(change, words) -> None:
+    """At the boundary, naming the sample; a semi-definite covariance (a direction of zero
+    variance) is a covariance, and episodes a learner drew skip the check."""
+    rng = np.random.default_rng(0)
+    contexts, thetas, returns = rng.random((4, 2)), rng.random((4, 3)), rng.random(4)
+    covariances = np.tile(np.eye(3), (4, 1, 1))
+    with pytest.raises(ValueError) as info:
+        npss.Samples(contexts, thetas, change(covariances), returns)
+    assert all(w in str(info.value) for w in words)
+    npss.Samples(contexts, thetas, np.tile(np.diag([1.0, 1.0, 0.0]), (4, 1, 1)), returns)
+    npss.Samples.of_proposals(contexts, thetas, change(covariances), returns)

@@ -100,8 +100,9 @@ def test_append_last_is_append_then_last(old: int, new: int, keep: int) -> None:
     rng = np.random.default_rng(old * 100 + new)
 
     def batch(n: int) -> Samples:
+        factors = rng.normal(size=(n, 3, 3))
         return Samples(rng.normal(size=(n, 2)), rng.normal(size=(n, 3)),
-                       rng.normal(size=(n, 3, 3)), rng.normal(size=n))
+                       factors @ factors.transpose(0, 2, 1), rng.normal(size=n))
 
     memory, fresh = batch(old), batch(new)
     expected, fifo = memory.append(fresh).last(keep), memory.append_last(fresh, keep)

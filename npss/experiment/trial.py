@@ -189,8 +189,8 @@ def run_trial(
             finally:  # the means finish inside the one-thread limit, whatever happened here
                 if means is not None:
                     wait([means])
-        new = Samples(contexts[valid], proposals.thetas[valid], proposals.covariances[valid],
-                      episodes.returns[valid])
+        new = Samples.of_proposals(contexts[valid], proposals.thetas[valid],
+                                   proposals.covariances[valid], episodes.returns[valid])
         memory = new.last(schedule.keep) if memory is None else memory.append_last(
             new, schedule.keep)
         stats["rollouts"] += int(valid.sum())
