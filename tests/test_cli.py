@@ -45,6 +45,15 @@ def test_choosing_a_task_selects_its_paper_schedule() -> None:
     assert compose_run_config(["task=hole", "schedule=smoke"]).schedule.initial == 40
 
 
+@pytest.mark.parametrize("task", ["hole", "hole_toolbox", "cartpole", "quadratic"])
+def test_the_python_paper_schedule_is_the_command_line_s(task: str) -> None:
+    from npss.experiment.config import Schedule
+
+    assert Schedule.paper(task) == compose_run_config([f"task={task}"]).schedule
+    with pytest.raises(ValueError, match="no paper schedule for task 'pole'"):
+        Schedule.paper("pole")
+
+
 def test_a_learner_s_task_defaults_apply_under_the_user_s_options() -> None:
     from npss.learners.hybrid import HybridLearner
 

@@ -39,6 +39,22 @@ class Schedule:
     eval_every: int = 1
     """Evaluate the policy mean on the held-out contexts every this many iterations."""
 
+    @classmethod
+    def paper(cls, task: str) -> Schedule:
+        """The paper's schedule of ``task`` (the packaged ``schedule=paper_<task>``, which the
+        command line selects with the task; ``Schedule()`` itself is the cart-pole sizes)."""
+        from importlib.resources import files
+
+        import yaml
+
+        resource = files("npss.conf") / "schedule" / f"paper_{task}.yaml"
+        if not resource.is_file():
+            names = sorted(p.name[len("paper_"):-len(".yaml")]
+                           for p in (files("npss.conf") / "schedule").iterdir()
+                           if p.name.startswith("paper_"))
+            raise ValueError(f"no paper schedule for task {task!r}; tasks with one: {names}")
+        return cls(**yaml.safe_load(resource.read_text(encoding="utf-8")))
+
     def __post_init__(self) -> None:
         for key, low in (("initial", 2), ("per_iteration", 1), ("keep", 2), ("iterations", 0),
                          ("eval_contexts", 0), ("eval_every", 1)):
