@@ -99,3 +99,10 @@ def test_samples_refuse_covariances_that_are_not_covariances(change, words) -> N
     assert all(w in str(info.value) for w in words)
     npss.Samples(contexts, thetas, np.tile(np.diag([1.0, 1.0, 0.0]), (4, 1, 1)), returns)
     npss.Samples.of_proposals(contexts, thetas, change(covariances), returns)
+
+
+@pytest.mark.parametrize("learner", ["eager", "memory", "hybrid", "creps"])
+def test_a_learner_refuses_contexts_outside_the_task_s_box(learner: str) -> None:
+    task = npss.make_task("cartpole")
+    with pytest.raises(ValueError, match=r"ask: cartpole: context .* is outside the box"):
+        npss.make_learner(learner, task).ask(np.full((2, 2), 100.0), np.random.default_rng(0))

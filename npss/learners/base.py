@@ -147,13 +147,18 @@ class Learner(ABC):
         return {**diagnostics, **timer.times}
 
     def _check_contexts(self, contexts: Array) -> Array:
-        """The query contexts as a finite float64 (Q, d_c) array, or a ValueError."""
+        """The query contexts as a finite float64 (Q, d_c) array inside the task's box (as given,
+        not clipped), or a ValueError."""
         contexts = np.asarray(contexts, dtype=np.float64)
         dc = self.task.context_dim
         if contexts.ndim != 2 or contexts.shape[1] != dc:
             raise ValueError(f"ask: contexts must have shape (Q, {dc}), got {contexts.shape}")
         if not np.all(np.isfinite(contexts)):
             raise ValueError("ask: contexts contain NaN or inf")
+        try:  # the task's own test (and tolerance): its episodes could not run there either
+            self.task.check_contexts(contexts)
+        except ValueError as error:
+            raise ValueError(f"ask: {error}") from None
         return contexts
 
     def predict_mean(self, contexts: Array) -> Array:
