@@ -160,13 +160,23 @@ def _check_actions(action: Any, space: spaces.Box, where: str) -> Array:
             f"{where}: the action (theta) must have shape {space.shape}, got {array.shape}"
         )
     if not np.all(np.isfinite(array)):
-        bad = np.argwhere(~np.isfinite(array))[:5].tolist()
-        raise ValueError(f"{where}: the action (theta) contains NaN or inf at {bad}")
+        bad = _indices(~np.isfinite(array))
+        raise ValueError(f"{where}: the action (theta) contains NaN or inf at index {bad}")
     outside = (array < space.low) | (array > space.high)
     if np.any(outside):
-        bad = np.argwhere(outside)[:5].tolist()
-        raise ValueError(f"{where}: the action (theta) is outside the parameter box at {bad}")
+        bad = _indices(outside)
+        raise ValueError(f"{where}: the action (theta) is outside the parameter box at index "
+                         f"{bad}")
     return array
+
+
+def _indices(mask: np.ndarray) -> str:
+    """The first five True entries of ``mask`` as "0, 3" (1-D) or "(0, 1), (2, 0)", and "..."
+    if there are more."""
+    found = np.argwhere(mask)
+    shown = [str(int(i[0])) if mask.ndim == 1 else str(tuple(int(k) for k in i))
+             for i in found[:5]]
+    return ", ".join(shown) + (", ..." if len(found) > 5 else "")
 
 
 def _given_contexts(

@@ -136,7 +136,7 @@ def test_bounded_parameter_box_is_the_action_space():
     env.reset(seed=0)
     theta = np.zeros(10)
     theta[4] = 3.5
-    with pytest.raises(ValueError, match=r"outside the parameter box at \[\[4\]\]"):
+    with pytest.raises(ValueError, match=r"outside the parameter box at index 4$"):
         env.step(theta)
     env.step(np.full(10, 3.0))  # the bounds themselves are inside
     with pytest.raises(ValueError, match="need a task name"):
@@ -375,8 +375,8 @@ def test_bad_actions_raise_clear_errors(env_id):
         (theta[None], rf"must have shape \({d},\), got \(1, {d}\)"),
         (1.0, rf"must have shape \({d},\), got \(\)"),
         (["a"] * d, "must be an array of numbers"),
-        (nan, r"contains NaN or inf at \[\[1\]\]"),
-        (inf, rf"contains NaN or inf at \[\[{d - 1}\]\]"),
+        (nan, r"contains NaN or inf at index 1$"),
+        (inf, rf"contains NaN or inf at index {d - 1}$"),
     ]
     for action, match in cases:
         with pytest.raises(ValueError, match=f"{env_id}: the action .*{match}"):
@@ -394,7 +394,7 @@ def test_vector_bad_actions_raise_clear_errors(env_id):
     nan[2, 0] = np.nan
     for actions, match in [(thetas[0], rf"must have shape \(3, {d}\), got \({d},\)"),
                            (thetas[:2], rf"must have shape \(3, {d}\), got \(2, {d}\)"),
-                           (nan, r"contains NaN or inf at \[\[2, 0\]\]")]:
+                           (nan, r"contains NaN or inf at index \(2, 0\)$")]:
         with pytest.raises(ValueError, match=f"{env_id} \\(vector\\): the action .*{match}"):
             vec.step(actions)
     vec.step(thetas)
