@@ -202,6 +202,25 @@ def test_run_without_csv_is_reported_from_its_mcap(sweep: Path, tmp_path: Path) 
         np.testing.assert_allclose(got[column], want[column], rtol=1e-12, err_msg=column)
 
 
+def test_an_empty_csv_falls_back_to_the_mcap_and_says_so(sweep: Path, tmp_path: Path) -> None:
+    folder = copy_run(sweep, tmp_path / "run")
+    full = pd.read_csv(folder / "iterations.csv")
+    (folder / "iterations.csv").write_text("")
+    df, warnings = load_runs([folder])
+    np.testing.assert_array_equal(df.mean_return, full.mean_return)
+    assert any("holds no finished iteration; using log.mcap" in w for w in warnings)
+
+
+def test_malformed_csv_lines_are_dropped_with_a_warning(sweep: Path, tmp_path: Path) -> None:
+    folder = copy_run(sweep, tmp_path / "run")
+    lines = (folder / "iterations.csv").read_text().splitlines(keepends=True)
+    lines[3] = "1,2,3\n"  # too few fields, newline-terminated
+    (folder / "iterations.csv").write_text("".join(lines))
+    df, warnings = load_runs([folder])
+    assert len(df) == len(lines) - 2
+    assert any("1 malformed line(s) of iterations.csv dropped" in w for w in warnings)
+
+
 def _mcap_iterations(path: Path) -> int:
     """Finished /iterations messages of a possibly truncated MCAP (the reader stops there)."""
     count = 0

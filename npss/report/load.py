@@ -7,8 +7,9 @@ README, section "Logs"); no learner or task is imported.
 - A *run folder* is any folder holding ``config.yaml``, ``iterations.csv`` or ``log.mcap``. A
   PATH may be a run folder or any folder below which run folders lie (a Hydra multirun folder,
   a results tree); hidden folders (Hydra's ``.hydra/``) and ``checkpoints/`` are skipped.
-- The iterations come from ``iterations.csv`` (a partial last line is dropped), or from the
-  ``/iterations`` topic of ``log.mcap`` where the CSV is missing (a truncated MCAP gives its
+- The iterations come from ``iterations.csv`` (a partial last line and lines of another field
+  count are dropped, with a warning), or from the ``/iterations`` topic of ``log.mcap`` where
+  the CSV is missing or holds no finished row (a truncated MCAP gives its
   finished iterations). The configuration comes from ``config.yaml``, or from the MCAP metadata
   record ``config`` where it is missing.
 - Runs of the same task x learner are pooled; a trial is identified by (run folder, trial). If
@@ -90,17 +91,25 @@ def read_run(folder: Path) -> Run:
     warnings: list[str] = []
     messages: dict[str, list[dict[str, Any]]] = {}
     metadata: dict[str, str] = {}
+    rows = pd.DataFrame()
     if csv_path.exists():
         source = CSV_NAME
         try:
             with open(csv_path, "rb") as f:
-                partial = not f.read().endswith(b"\n")
+                data = f.read()
             rows = pd.DataFrame(read_iterations(csv_path))
         except (OSError, UnicodeDecodeError, csv.Error) as error:
             raise ReportError(f"{folder}: cannot read {CSV_NAME}: {error}") from None
+        partial = bool(data) and not data.endswith(b"\n")
         if partial and not rows.empty:
             warnings.append(f"{CSV_NAME} ends in a partial line (dropped)")
-    else:
+        malformed = max(data.count(b"\n") - 1 - len(rows), 0)  # complete lines after the header
+        if malformed:
+            warnings.append(f"{malformed} malformed line(s) of {CSV_NAME} dropped (a field "
+                            "count other than the header's)")
+        if rows.empty and mcap_path.exists():
+            warnings.append(f"{CSV_NAME} holds no finished iteration; using {MCAP_NAME}")
+    if rows.empty and (not csv_path.exists() or mcap_path.exists()):
         source = MCAP_NAME
         messages, metadata, complete = read_mcap(mcap_path)
         rows = pd.DataFrame(messages.get("/iterations", []))
