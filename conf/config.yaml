@@ -29,6 +29,10 @@ hydra:
     subdir: ${hydra.job.num}_${task.name}_${learner.name}
   job:
     chdir: false
+  hydra_logging:  # Optuna's storage layer (alembic) announces its plugins at INFO: 7 lines
+    loggers:
+      alembic:
+        level: WARNING
   help:
     app_name: npss-run
     header: |
