@@ -95,7 +95,7 @@ def check_sweeper_params(cfg: Any) -> None:
     (``hydra.sweeper.direction``) against the objective's, or fewer than one sweeper trial."""
     from omegaconf import OmegaConf
 
-    _check_direction(cfg)
+    _check_optimisation(cfg)
     params = OmegaConf.select(cfg, "hydra.sweeper.params", throw_on_resolution_failure=False)
     if not params:
         return
@@ -108,7 +108,7 @@ def check_sweeper_params(cfg: Any) -> None:
                                  "fail in its first job")
 
 
-def _check_direction(cfg: Any) -> None:
+def _check_optimisation(cfg: Any) -> None:
     """An Optuna-style sweeper must optimise the job's ``objective`` the way it is meant
     (npss.experiment.objective), and run at least one trial."""
     from omegaconf import OmegaConf

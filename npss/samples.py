@@ -28,6 +28,11 @@ class Samples:
     returns: Array
 
     def __post_init__(self) -> None:
+        self._validate(covariances=True)
+
+    def _validate(self, covariances: bool) -> None:
+        """Own read-only float64 copies of the fields, checked: shapes, finite values and, with
+        ``covariances``, ``check_covariances``."""
         arrays = {}
         for name in ("contexts", "thetas", "covariances", "returns"):
             value = np.asarray(getattr(self, name), dtype=np.float64)
@@ -51,9 +56,7 @@ class Samples:
         for name, value in arrays.items():
             if not np.all(np.isfinite(value)):
                 raise ValueError(f"Samples.{name} contains NaN or infinite values")
-        if getattr(self, "_drawn", False):  # see of_proposals
-            object.__delattr__(self, "_drawn")
-        else:
+        if covariances:
             check_covariances(s)
 
     @classmethod
@@ -64,11 +67,10 @@ class Samples:
         covariances (``check_covariances``, ~10 ms per 600 samples of D = 30), which
         ``Learner.ask`` factorised to draw the thetas, so they are covariances by construction."""
         samples = object.__new__(cls)
-        object.__setattr__(samples, "_drawn", True)
         for name, value in zip(("contexts", "thetas", "covariances", "returns"),
                                (contexts, thetas, covariances, returns), strict=True):
             object.__setattr__(samples, name, value)
-        samples.__post_init__()
+        samples._validate(covariances=False)
         return samples
 
     def __len__(self) -> int:
