@@ -61,6 +61,44 @@ def test_sigkill_then_resume_is_identical(
     assert_same_run(out, reference)
 
 
+def test_a_full_disk_stops_with_one_error_and_resume_is_identical(
+    tmp_path: Path, reference: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The disk fills while the second checkpoint is written, and then the logs cannot be
+    finished either: the run stops with the write error (not the one from closing the logs),
+    leaves no half-written checkpoint, and, once there is room, resumes to the same numbers."""
+    import errno
+
+    import npss.experiment.checkpoint as checkpoint
+    from npss.experiment.runlog import RunLog
+
+    real_savez, calls = np.savez, []
+
+    def savez_until_full(file, *args, **kwargs):
+        calls.append(1)
+        if len(calls) < 3:
+            return real_savez(file, *args, **kwargs)
+        file.write(b"partial")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    def close_on_a_full_disk(self):
+        real_close(self)
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    real_close = RunLog.close
+    monkeypatch.setattr(checkpoint.np, "savez", savez_until_full)
+    monkeypatch.setattr(RunLog, "close", close_on_a_full_disk)
+    out = tmp_path / "run"
+    config = RunConfig.from_dict({**slow_config(), "checkpoint_every": 5})
+    with pytest.raises(RunError, match=r"No space left on device; the last checkpoint is intact,"
+                                       r" continue with resume="):
+        run(config, out)
+    assert not list((out / "checkpoints").glob("*.tmp"))
+    monkeypatch.undo()
+    resume(out)
+    assert_same_run(out, reference)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("every", [1, 7])
 def test_sigkill_then_resume_is_identical_at_any_checkpoint_interval(

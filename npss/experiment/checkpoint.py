@@ -125,10 +125,14 @@ def save_checkpoint(
     meta["checksum"] = _checksum(meta, arrays)
     text = json.dumps(meta, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, meta=np.frombuffer(text, dtype=np.uint8), **arrays)
-        f.flush()
-        os.fsync(f.fileno())
+    try:
+        with open(tmp, "wb") as f:
+            np.savez(f, meta=np.frombuffer(text, dtype=np.uint8), **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+    except BaseException:  # e.g. a full disk: no half-written file is left beside the checkpoint
+        tmp.unlink(missing_ok=True)
+        raise
     if path.exists():
         os.replace(path, previous_path(out_dir, trial))
     os.replace(tmp, path)

@@ -150,8 +150,10 @@ class RunLog:
         try:
             self._mcap.finish()
         finally:
-            self._mcap_file.close()
-            self._csv_file.close()
+            try:
+                self._mcap_file.close()
+            finally:
+                self._csv_file.close()
 
 
 def read_mcap(path: Path) -> tuple[dict[str, list[dict[str, Any]]], dict[str, str], bool]:

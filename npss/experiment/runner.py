@@ -228,6 +228,7 @@ def _execute(
                else 30.0, desc=f"{config.task}/{config.learner}", unit="it",
                dynamic_ncols=terminal, ascii=not terminal)
     stop = _StopOnSigint()
+    finished_cleanly = False
     try:
         for step in _steps(config, states):
             log.write("/iterations", step.row)
@@ -247,13 +248,29 @@ def _execute(
                 raise RunInterrupted(
                     f"interrupted; every finished iteration is saved. Continue with: "
                     f"npss-run resume={out_dir}")
+        finished_cleanly = True
     except OSError as error:
-        raise RunError(f"writing to {out_dir} failed: {error}; the last checkpoint is intact, "
-                       f"continue with resume={out_dir}") from error
+        raise RunError(_write_failed(out_dir, error)) from error
     finally:
         stop.restore()
         bar.close()
+        _close_log(log, out_dir, failing=not finished_cleanly)
+
+
+def _write_failed(out_dir: Path, error: OSError) -> str:
+    return (f"writing to {out_dir} failed: {error}; the last checkpoint is intact, "
+            f"continue with resume={out_dir}")
+
+
+def _close_log(log: RunLog, out_dir: Path, failing: bool) -> None:
+    """Finish the run's logs. If they cannot be finished (e.g. the disk is full), the error
+    that is already stopping the run is the one the user sees; otherwise the failure becomes a
+    RunError. The logs stay readable up to the last flushed iteration either way."""
+    try:
         log.close()
+    except OSError as error:
+        if not failing:
+            raise RunError(_write_failed(out_dir, error)) from error
 
 
 class _StopOnSigint:
