@@ -15,7 +15,7 @@ import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from hydra.errors import CompactHydraException
 
@@ -135,7 +135,7 @@ def _check_results_variable() -> None:
                           "or set it to a folder")
 
 
-def _fail(message: str, code: int) -> None:
+def _fail(message: str, code: int) -> NoReturn:
     print(f"npss-run: error: {message}", file=sys.stderr)
     sys.exit(code)
 
@@ -149,7 +149,6 @@ def _hydra_main() -> None:
         from hydra.core.hydra_config import HydraConfig
 
         from npss.experiment.config import from_hydra
-        from npss.experiment.objective import write_objective
         from npss.experiment.runner import CONFIG_NAME, RunError, resume, run
         from npss.experiment.trial import TaskFailure
 
@@ -170,7 +169,7 @@ def _hydra_main() -> None:
                                 "went on; to finish the sweep, run the same command again with "
                                 "resume=auto") from None
             _fail(str(error), getattr(error, "exit_code", 1))
-        value = write_objective(out_dir, cfg.objective)
+        value = _write_objective(out_dir, cfg.objective)
         if value != value:  # NaN: say why objective.json holds no value
             reason = (" (schedule.eval_contexts=0: no held-out evaluation)"
                       if cfg.schedule.eval_contexts == 0 else "")
@@ -228,7 +227,6 @@ def _resume_dir(value: str | None) -> Path | None:
 def _resume_run(run_dir: Path, config: Any) -> None:
     """Continue ``run_dir`` with the checked ``config``, then write its ``objective.json`` as
     a CLI run does at its end; run errors end as one line."""
-    from npss.experiment.objective import write_objective
     from npss.experiment.runner import RunError, resume
     from npss.experiment.trial import TaskFailure
 
@@ -237,7 +235,19 @@ def _resume_run(run_dir: Path, config: Any) -> None:
             resume(run_dir, config)
     except (RunError, TaskFailure) as error:
         _fail(str(error), getattr(error, "exit_code", 1))
-    write_objective(run_dir, stored_objective(run_dir))
+    _write_objective(run_dir, stored_objective(run_dir))
+
+
+def _write_objective(out_dir: Path, name: str) -> float:
+    """``objective.json`` of a finished run; a folder that cannot take it (read-only, full)
+    ends as one line that says the run itself is complete."""
+    from npss.experiment.objective import OBJECTIVE_NAME, write_objective
+
+    try:
+        return write_objective(out_dir, name)
+    except OSError as error:
+        _fail(f"the run is complete, but {out_dir / OBJECTIVE_NAME} cannot be written: "
+              f"{error.strerror or error}", 1)
 
 
 if __name__ == "__main__":

@@ -69,6 +69,25 @@ def test_a_resumed_cli_run_writes_the_objective_its_command_chose(tmp_path: Path
         assert json.loads((out / "objective.json").read_text()) == original
 
 
+def test_an_objective_that_cannot_be_written_is_one_line_after_a_complete_run(
+    tmp_path: Path
+) -> None:
+    """A folder that cannot take objective.json (read-only, full; here its temporary name is
+    taken by a folder) ends the run, or its resume, with one line that says the run is complete,
+    exit 1, and no traceback."""
+    out = tmp_path / "run"
+    (out / "objective.json.tmp").mkdir(parents=True)
+    args = ("task=quadratic", "learner=creps", "schedule=smoke", "trials=1", "progress=false")
+    for result in (npss_run(*args, f"hydra.run.dir={out}", cwd=tmp_path),
+                   npss_run(f"resume={out}", "progress=false", cwd=tmp_path)):
+        assert result.returncode == 1, result.stderr
+        assert "Traceback" not in result.stderr
+        errors = [line for line in result.stderr.splitlines() if "error" in line]
+        assert errors == [f"npss-run: error: the run is complete, but {out / 'objective.json'} "
+                          "cannot be written: Is a directory"], result.stderr
+    assert (out / "iterations.csv").exists() and not (out / "objective.json").exists()
+
+
 def test_a_run_without_held_out_evaluation_says_why_its_objective_is_null(
     tmp_path: Path
 ) -> None:

@@ -104,8 +104,12 @@ def write_objective(out_dir: Path | str, name: str = DEFAULT_OBJECTIVE) -> float
               "direction": OBJECTIVES[name].direction, "trials": trials}
     path = Path(out_dir) / OBJECTIVE_NAME
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
     return value
 
 
