@@ -37,9 +37,16 @@ def job_folder(cfg: Any, num: int, multirun: bool) -> Path | None:
     return Path(str(folder)) if folder else None
 
 
+#: Bytes the writability probe writes: about what Hydra's ``.hydra/`` files and the run's first
+#: logs need before a run's own errors can be reported as one line (a full disk found later stops
+#: the run with its resume command, ``npss.experiment.runner``).
+PROBE_BYTES = 64 * 1024
+
+
 def check_writable(folder: Path, key: str) -> None:
-    """PreflightError unless ``folder`` exists as a folder or can be created (probed with a
-    temporary folder in its nearest existing parent, removed again)."""
+    """PreflightError unless ``folder`` exists as a folder or can be created and takes a file of
+    ``PROBE_BYTES`` (probed with a temporary folder in its nearest existing parent, removed
+    again)."""
     existing = folder
     while not existing.exists() and existing != existing.parent:
         existing = existing.parent
@@ -48,9 +55,15 @@ def check_writable(folder: Path, key: str) -> None:
     if existing == folder and not os.access(folder, os.W_OK | os.X_OK):
         raise PreflightError(f"{key}={folder}: the folder is not writable")
     try:
-        tempfile.TemporaryDirectory(dir=existing, prefix=".npss-probe-").cleanup()
+        probe = tempfile.TemporaryDirectory(dir=existing, prefix=".npss-probe-")
     except OSError as error:
         raise PreflightError(f"{key}={folder}: cannot create folders in {existing} "
+                             f"({error.strerror or type(error).__name__})") from None
+    try:
+        with probe as name, open(Path(name) / "probe", "wb") as f:
+            f.write(bytes(PROBE_BYTES))
+    except OSError as error:
+        raise PreflightError(f"{key}={folder}: cannot write files in {existing} "
                              f"({error.strerror or type(error).__name__})") from None
 
 

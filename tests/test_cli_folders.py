@@ -71,6 +71,24 @@ def test_an_unusable_output_folder_is_one_line(tmp_path: Path, folder: str,
              "hydra.run.dir", *words)
 
 
+def test_a_folder_without_room_for_files_is_one_line(tmp_path: Path) -> None:
+    """A disk with no room (here a file size limit below the probe's 64 KB) is refused before
+    Hydra writes .hydra/ (a full disk then ended in Hydra's traceback)."""
+    import resource
+    import signal
+
+    def no_room() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (16_384, 16_384))
+
+    run_dir = tmp_path / "run"
+    result = subprocess.run(
+        [sys.executable, "-m", "npss.cli.run", f"hydra.run.dir={run_dir}", *SMOKE],
+        cwd=tmp_path, capture_output=True, text=True, timeout=300, preexec_fn=no_room)
+    one_line(result, "hydra.run.dir", f"cannot write files in {tmp_path}", "File too large")
+    assert not run_dir.exists() and not list(tmp_path.iterdir())
+
+
 def test_an_empty_results_variable_is_refused(tmp_path: Path) -> None:
     one_line(npss_run(*SMOKE, cwd=tmp_path, env={"NPSS_RESULTS": ""}), "NPSS_RESULTS")
 
