@@ -377,6 +377,32 @@ def test_other_bad_inputs_exit_2_with_one_line(
     assert damage == "bad band" or str(folder.resolve()) in err
 
 
+def test_a_report_that_cannot_be_finished_leaves_the_previous_one_as_it_was(
+    sweep: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The disk fills while the page is written: one line, exit 2, and the previous report's
+    files are byte for byte as they were, with no half-written or staged file beside them."""
+    import errno
+
+    from npss.report import page as report_page
+
+    out = tmp_path / "out"
+    main([str(sweep), "--out", str(out)])
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+
+    def full_disk(*args: object, **kwargs: object) -> list[Path]:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(report_page, "write_pages", full_disk)
+    with pytest.raises(SystemExit) as exit_info:
+        main([str(sweep), "--out", str(out), "--band", "1"])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "No space left on device" in err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
 def test_learner_colours_are_fixed_and_variants_differ_in_line_style() -> None:
     labels = ["zeta", "hybrid epsilon=1.0", "creps", "hybrid epsilon=0.5", "memory", "alpha"]
     learners = ["zeta", "hybrid", "creps", "hybrid", "memory", "alpha"]

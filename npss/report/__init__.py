@@ -54,6 +54,9 @@ distance in metres).
 from __future__ import annotations
 
 import math
+import os
+import shutil
+import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -100,8 +103,13 @@ def write_report(
         raise ReportError(f"--band must be a positive number, got {band}")
     df, warnings = load_runs(paths)
     out = Path(out_dir) if out_dir is not None else Path(paths[0]) / "report"
+    stage: Path | None = None
     try:
         out.mkdir(parents=True, exist_ok=True)
+        # Every file is written into a hidden folder inside ``out`` first and moved into place
+        # only when all are written, so a report that fails (e.g. on a full disk) leaves the
+        # previous one as it was, with no half-written file.
+        stage = Path(tempfile.mkdtemp(dir=out, prefix=".npss-report-"))
         summary = summarize(df)
         styles = learner_styles(df)
         tasks = sorted(df.task.unique())
@@ -110,16 +118,22 @@ def write_report(
         for task, suffix in figure_stems(tasks).items():
             k = band_for(task, band)
             figures[task] = report_figures.write_task_figures(
-                df[df.task == task], task, k, DDOF, styles, out, suffix)
-            tables.append(out / f"curves{suffix}.csv")
+                df[df.task == task], task, k, DDOF, styles, stage, suffix)
+            tables.append(stage / f"curves{suffix}.csv")
             curves_table(df[df.task == task]).to_csv(tables[-1], index=False)
-        summary.to_csv(out / "summary.csv", index=False)
+        summary.to_csv(stage / "summary.csv", index=False)
         bands = {task: band_for(task, band) for task in tasks}
-        pages = report_page.write_pages(summary, figures, bands, DDOF, out)
+        pages = report_page.write_pages(summary, figures, bands, DDOF, stage)
+        staged = [*(p for task in tasks for p in figures[task]), *tables, stage / "summary.csv",
+                  *pages]
+        for path in staged:
+            os.replace(path, out / path.name)
     except OSError as error:
         raise ReportError(f"{out}: cannot write the report: {error}") from None
-    files = [p for task in tasks for p in figures[task]]
-    return Report(out, (*files, *tables, out / "summary.csv", *pages), tuple(warnings))
+    finally:
+        if stage is not None:
+            shutil.rmtree(stage, ignore_errors=True)
+    return Report(out, tuple(out / p.name for p in staged), tuple(warnings))
 
 
 __all__ = ["Report", "ReportError", "band_for", "curve", "curves_table", "learner_styles",
