@@ -182,8 +182,9 @@ def _hydra_main() -> None:
 
 @contextmanager
 def _reported(out_dir: Path, sweep: bool = False) -> Iterator[None]:
-    """Ctrl-C (once: after saving; twice: at once) ends with the resume command, exit 130; in
-    a sweep, the command that finishes every job (its own resume would leave the others)."""
+    """Ctrl-C or SIGTERM (once: after saving; twice: at once) ends with the resume command,
+    exit 130 (143 after SIGTERM); in a sweep, the command that finishes every job (its own
+    resume would leave the others)."""
     from npss.experiment.runner import RunInterrupted
 
     hint = (f"to finish the sweep (this job, {out_dir.name}, from its last checkpoint, and the "
@@ -193,9 +194,9 @@ def _reported(out_dir: Path, sweep: bool = False) -> Iterator[None]:
         yield
     except KeyboardInterrupt:
         _fail(f"aborted; {hint}", EXIT_INTERRUPTED)
-    except RunInterrupted as error:
+    except RunInterrupted as error:  # exit 130 after Ctrl-C, 143 after SIGTERM
         _fail(f"interrupted; every finished iteration is saved; {hint}" if sweep else str(error),
-              EXIT_INTERRUPTED)
+              error.exit_code)
 
 
 def _resume_value(overrides: list[str]) -> str | None:

@@ -104,7 +104,7 @@ def main() -> None:
             resume(out_dir, cfg)
     except RunError as error:  # one line, as npss-run prints it
         print(f"error: {error}", file=sys.stderr)
-        sys.exit(130 if "interrupted" in str(error) else 1)
+        sys.exit(getattr(error, "exit_code", 1))
 
 
 if __name__ == "__main__":

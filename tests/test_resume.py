@@ -242,18 +242,25 @@ def test_every_mcap_message_fits_its_channel_schema(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_sigint_stops_cleanly_and_prints_the_resume_command(
-    tmp_path: Path, reference: Path
+@pytest.mark.parametrize(("signum", "code", "jobs"), [
+    (signal.SIGINT, 130, 1), (signal.SIGTERM, 143, 1), (signal.SIGTERM, 143, 2)])
+def test_sigint_or_sigterm_stops_cleanly_and_prints_the_resume_command(
+    tmp_path: Path, reference: Path, signum: int, code: int, jobs: int
 ) -> None:
+    """Ctrl-C, or the SIGTERM of a batch system's time limit (sent to the parent and, as Slurm
+    does, to its workers too), saves the iteration in progress and names the resume command."""
     out = tmp_path / "run"
-    process = start("run", out, slow_config(), stderr=subprocess.PIPE)
+    process = start("run", out, {**slow_config(), "jobs": jobs}, stderr=subprocess.PIPE)
     wait_for_rows(out, 12)
-    process.send_signal(signal.SIGINT)
+    if jobs == 1:
+        process.send_signal(signum)
+    else:
+        os.killpg(process.pid, signum)
     _, stderr = process.communicate(timeout=60)
-    assert process.returncode == 130
+    assert process.returncode == code, stderr.decode()
     assert f"resume={out}" in stderr.decode()
     assert "Traceback" not in stderr.decode()
-    assert start("resume", out, slow_config()).wait(timeout=120) == 0
+    assert start("resume", out, {**slow_config(), "jobs": jobs}).wait(timeout=120) == 0
     assert_same_run(out, reference)
 
 

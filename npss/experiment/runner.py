@@ -49,7 +49,12 @@ class UnusableRunFolder(RunError):
 
 
 class RunInterrupted(RunError):
-    """The run was stopped by Ctrl-C after saving its last finished iteration."""
+    """The run was stopped by Ctrl-C or SIGTERM after saving its last finished iteration;
+    ``exit_code`` is the shell's 128 + the signal's number (130, 143)."""
+
+    def __init__(self, message: str, signum: int = signal.SIGINT) -> None:
+        super().__init__(message)
+        self.exit_code = 128 + int(signum)
 
 
 def run(config: RunConfig, out_dir: Path | str, *, progress: bool | None = None) -> Path:
@@ -247,7 +252,7 @@ def _execute(
             if stop.requested:
                 raise RunInterrupted(
                     f"interrupted; every finished iteration is saved. Continue with: "
-                    f"npss-run resume={out_dir}")
+                    f"npss-run resume={out_dir}", stop.signum)
         finished_cleanly = True
     except OSError as error:
         raise RunError(_write_failed(out_dir, error)) from error
@@ -274,26 +279,34 @@ def _close_log(log: RunLog, out_dir: Path, failing: bool) -> None:
 
 
 class _StopOnSigint:
-    """The first Ctrl-C asks the run to stop after the iteration in progress has been saved;
-    a second one aborts at once (the last checkpoint stays valid either way)."""
+    """The first Ctrl-C (SIGINT) or SIGTERM (a batch system's time limit or preemption, e.g.
+    Slurm's, which sends SIGKILL only after a grace period) asks the run to stop after the
+    iteration in progress has been saved; a second one aborts at once (the last checkpoint
+    stays valid either way)."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self) -> None:
         self.requested = False
+        self.signum: int = signal.SIGINT
+        self._previous: dict[int, Any] = {}
         try:
-            self._previous = signal.signal(signal.SIGINT, self._handle)
+            for signum in self.SIGNALS:
+                self._previous[signum] = signal.signal(signum, self._handle)
         except ValueError:  # not the main thread (e.g. inside a launcher's worker thread)
-            self._previous = None
+            self._previous = {}
 
     def _handle(self, signum: int, frame: Any) -> None:
         if self.requested:
             raise KeyboardInterrupt
-        self.requested = True
-        print("\nnpss: stopping after the current iteration (Ctrl-C again to abort at once)",
-              file=sys.stderr)
+        self.requested, self.signum = True, signum
+        print("\nnpss: stopping after the current iteration (Ctrl-C again to abort at once)"
+              if signum == signal.SIGINT else "\nnpss: SIGTERM: stopping after the current "
+              "iteration (a second SIGTERM aborts at once)", file=sys.stderr)
 
     def restore(self) -> None:
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
+        for signum, previous in self._previous.items():
+            signal.signal(signum, previous)
 
 
 def _steps(config: RunConfig, states: dict[int, dict[str, Any] | None]) -> Iterator[Step]:
@@ -313,7 +326,8 @@ def _worker(
     """Run one trial in a worker process, sending its steps to the parent."""
     from threadpoolctl import threadpool_limits
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
+    for signum in _StopOnSigint.SIGNALS:  # the parent decides when to stop
+        signal.signal(signum, signal.SIG_IGN)
     try:
         with threadpool_limits(threads):
             for step in run_trial(config, trial, state):
@@ -368,9 +382,9 @@ def _parallel_steps(
                 raise TaskFailure(payload)
             else:
                 raise RunError(payload)
-    finally:
+    finally:  # workers ignore SIGINT and SIGTERM; what they had not sent is recomputed
         for process in running.values():
-            process.terminate()
+            process.kill()
             process.join()
 
 
