@@ -232,7 +232,7 @@ def _execute(
     bar = tqdm(total=total, initial=finished, disable=not show, mininterval=0.1 if terminal
                else 30.0, desc=f"{config.task}/{config.learner}", unit="it",
                dynamic_ncols=terminal, ascii=not terminal)
-    stop = _StopOnSigint()
+    stop = _StopOnSignal()
     finished_cleanly = False
     try:
         for step in _steps(config, states):
@@ -278,7 +278,7 @@ def _close_log(log: RunLog, out_dir: Path, failing: bool) -> None:
             raise RunError(_write_failed(out_dir, error)) from error
 
 
-class _StopOnSigint:
+class _StopOnSignal:
     """The first Ctrl-C (SIGINT) or SIGTERM (a batch system's time limit or preemption, e.g.
     Slurm's, which sends SIGKILL only after a grace period) asks the run to stop after the
     iteration in progress has been saved; a second one aborts at once (the last checkpoint
@@ -306,7 +306,8 @@ class _StopOnSigint:
 
     def restore(self) -> None:
         for signum, previous in self._previous.items():
-            signal.signal(signum, previous)
+            if previous is not None:  # None: a handler not installed from Python, kept as is
+                signal.signal(signum, previous)
 
 
 def _steps(config: RunConfig, states: dict[int, dict[str, Any] | None]) -> Iterator[Step]:
@@ -326,7 +327,7 @@ def _worker(
     """Run one trial in a worker process, sending its steps to the parent."""
     from threadpoolctl import threadpool_limits
 
-    for signum in _StopOnSigint.SIGNALS:  # the parent decides when to stop
+    for signum in _StopOnSignal.SIGNALS:  # the parent decides when to stop
         signal.signal(signum, signal.SIG_IGN)
     try:
         with threadpool_limits(threads):
