@@ -19,14 +19,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from npss.experiment.runlog import CSV_NAME, read_iterations
+from npss.experiment.runlog import CSV_NAME, read_iterations, write_atomic
 
 OBJECTIVE_NAME = "objective.json"
 DEFAULT_OBJECTIVE = "final_eval_return"
@@ -102,14 +101,7 @@ def write_objective(out_dir: Path | str, name: str = DEFAULT_OBJECTIVE) -> float
     value, trials = objective_value(out_dir, name)
     record = {"objective": name, "value": value if math.isfinite(value) else None,
               "direction": OBJECTIVES[name].direction, "trials": trials}
-    path = Path(out_dir) / OBJECTIVE_NAME
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        tmp.write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
-        os.replace(tmp, path)
-    except OSError:
-        tmp.unlink(missing_ok=True)
-        raise
+    write_atomic(Path(out_dir) / OBJECTIVE_NAME, json.dumps(record, indent=1) + "\n")
     return value
 
 

@@ -179,6 +179,19 @@ def read_mcap(path: Path) -> tuple[dict[str, list[dict[str, Any]]], dict[str, st
     return messages, metadata, complete
 
 
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file in the same folder and
+    ``os.replace``: readers see the old file or the new one, never a torn one, and a write that
+    fails (e.g. on a full disk) leaves no temporary file."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 def read_iterations(path: Path) -> list[dict[str, str]]:
     """The complete rows of an ``iterations.csv`` (a partial last line is dropped)."""
     with open(path, newline="", encoding="utf-8") as f:
@@ -189,4 +202,5 @@ def read_iterations(path: Path) -> list[dict[str, str]]:
     return [r for r in rows if None not in r and None not in r.values()]
 
 
-__all__ = ["CSV_NAME", "MCAP_NAME", "TOPICS", "RunLog", "read_iterations", "read_mcap"]
+__all__ = ["CSV_NAME", "MCAP_NAME", "TOPICS", "RunLog", "read_iterations", "read_mcap",
+           "write_atomic"]

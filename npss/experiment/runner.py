@@ -31,7 +31,7 @@ from npss.experiment.checkpoint import (
     save_checkpoint,
 )
 from npss.experiment.config import NON_RESULT_KEYS, RunConfig
-from npss.experiment.runlog import CSV_NAME, MCAP_NAME, RunLog, read_mcap
+from npss.experiment.runlog import CSV_NAME, MCAP_NAME, RunLog, read_mcap, write_atomic
 from npss.experiment.trial import Step, TaskFailure, columns, run_trial
 
 CONFIG_NAME = "config.yaml"
@@ -63,8 +63,7 @@ def run(config: RunConfig, out_dir: Path | str, *, progress: bool | None = None)
     config = config.resolved()
     if holds_run(out_dir):
         raise RunError(f"{out_dir} already holds a run; continue it with resume={out_dir}")
-    _prepare_folder(out_dir)
-    _write_atomic(out_dir / CONFIG_NAME, yaml.safe_dump(config.as_dict(), sort_keys=False))
+    _prepare_folder(out_dir, yaml.safe_dump(config.as_dict(), sort_keys=False))
     states: dict[int, dict[str, Any] | None] = dict.fromkeys(config.trial_list)
     _execute(config, out_dir, states, replay=[], progress=progress)
     return out_dir
@@ -172,20 +171,14 @@ def _flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def _prepare_folder(out_dir: Path) -> None:
+def _prepare_folder(out_dir: Path, config_yaml: str) -> None:
+    """Create ``out_dir`` and write the run's ``config.yaml`` into it (atomically), or a
+    RunError (a folder that cannot be created or written, a full disk)."""
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
-        probe = out_dir / ".npss-write-test"
-        probe.write_text("")
-        probe.unlink()
+        write_atomic(out_dir / CONFIG_NAME, config_yaml)
     except OSError as error:
         raise RunError(f"cannot write to the output folder {out_dir}: {error.strerror}") from error
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
 
 
 def _records_until(
