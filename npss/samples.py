@@ -1,8 +1,12 @@
-"""The sample memory shared by every learner: a FIFO of (c, theta, Sigma, R) tuples.
+"""The sample memory shared by every learner: a FIFO of (c, theta, Sigma, R) tuples, and the
+proposal means mu where they are known.
 
 The paper's memory-based learner stores with every sample the covariance it was drawn with
 ("the dataset is updated with the new sample {c*, theta*, Sigma*, R*}", paper Sec. III-B); npss
-stores it for every learner so that all of them share one sample type.
+stores it for every learner so that all of them share one sample type. npss also stores the mean
+mu* of the Gaussian each theta was drawn from (``Samples.means``; optional, None for samples
+whose proposal is not known): the exploration step theta - mu is what the local fit's
+``covariance_source`` = "steps" reads (docs/algorithms.md#sec-6.3).
 """
 
 from __future__ import annotations
@@ -19,13 +23,15 @@ Array = NDArray[np.float64]
 class Samples:
     """An immutable batch of episodes.
 
-    contexts (n, d_c), thetas (n, D), covariances (n, D, D), returns (n,), all float64.
+    contexts (n, d_c), thetas (n, D), covariances (n, D, D), returns (n,), all float64; means
+    (n, D), the proposal means the thetas were drawn around, or None (not known).
     """
 
     contexts: Array
     thetas: Array
     covariances: Array
     returns: Array
+    means: Array | None = None
 
     def __post_init__(self) -> None:
         self._validate(covariances=True)
@@ -34,7 +40,7 @@ class Samples:
         """Own read-only float64 copies of the fields, checked: shapes, finite values and, with
         ``covariances``, ``check_covariances``."""
         arrays = {}
-        for name in ("contexts", "thetas", "covariances", "returns"):
+        for name in FIELDS if self.means is not None else FIELDS[:-1]:
             value = np.asarray(getattr(self, name), dtype=np.float64)
             if value.flags.writeable:  # a private, read-only copy (read-only views are shared)
                 value = value.copy()
@@ -53,6 +59,9 @@ class Samples:
                 f"Samples arrays disagree: contexts {c.shape}, thetas {t.shape}, "
                 f"covariances {s.shape}, returns {r.shape}"
             )
+        if self.means is not None and arrays["means"].shape != (n, d):
+            raise ValueError(f"Samples.means must have the shape of thetas {t.shape}, got "
+                             f"{arrays['means'].shape}")
         for name, value in arrays.items():
             if not np.all(np.isfinite(value)):
                 raise ValueError(f"Samples.{name} contains NaN or infinite values")
@@ -61,14 +70,15 @@ class Samples:
 
     @classmethod
     def of_proposals(
-        cls, contexts: Array, thetas: Array, covariances: Array, returns: Array
+        cls, contexts: Array, thetas: Array, covariances: Array, returns: Array,
+        means: Array | None = None,
     ) -> Samples:
         """Samples of episodes a learner drew: every check of the constructor except that of the
         covariances (``check_covariances``, ~10 ms per 600 samples of D = 30), which
         ``Learner.ask`` factorised to draw the thetas, so they are covariances by construction."""
         samples = object.__new__(cls)
-        for name, value in zip(("contexts", "thetas", "covariances", "returns"),
-                               (contexts, thetas, covariances, returns), strict=True):
+        for name, value in zip(FIELDS, (contexts, thetas, covariances, returns, means),
+                               strict=True):
             object.__setattr__(samples, name, value)
         samples._validate(covariances=False)
         return samples
@@ -84,10 +94,15 @@ class Samples:
     def param_dim(self) -> int:
         return self.thetas.shape[1]
 
+    def _fields(self, other: Samples | None = None) -> tuple[str, ...]:
+        """The fields that self (and other) hold: the means only where both know them."""
+        known = self.means is not None and (other is None or other.means is not None)
+        return FIELDS if known else FIELDS[:-1]
+
     def append(self, other: Samples) -> Samples:
-        """The concatenation self ++ other (other is newer)."""
+        """The concatenation self ++ other (other is newer); the means only if both have them."""
         return Samples(*(_frozen(np.concatenate([getattr(self, k), getattr(other, k)]))
-                         for k in ("contexts", "thetas", "covariances", "returns")))
+                         for k in self._fields(other)))
 
     def append_last(self, other: Samples, n: int) -> Samples:
         """``self.append(other).last(n)``, the FIFO update, copying only the n rows it keeps and
@@ -98,14 +113,15 @@ class Samples:
         if other.param_dim != self.param_dim or other.context_dim != self.context_dim:
             return self.append(other).last(n)  # let the constructor name the mismatch
         old = max(n - len(other), 0)
+        keys = self._fields(other)
         parts = []
-        for key in ("contexts", "thetas", "covariances", "returns"):
+        for key in keys:
             newer = getattr(other, key)[-n:]
             older = getattr(self, key)[len(self) - min(old, len(self)):]
             parts.append(_frozen(np.concatenate([older, newer])))
         trusted = object.__new__(Samples)
-        for key, value in zip(("contexts", "thetas", "covariances", "returns"), parts,
-                              strict=True):
+        object.__setattr__(trusted, "means", None)
+        for key, value in zip(keys, parts, strict=True):
             object.__setattr__(trusted, key, value)
         return trusted
 
@@ -115,9 +131,11 @@ class Samples:
             raise ValueError(f"last(n) needs n > 0, got {n}")
         if n >= len(self):
             return self
-        return Samples(
-            self.contexts[-n:], self.thetas[-n:], self.covariances[-n:], self.returns[-n:]
-        )
+        return Samples(*(getattr(self, k)[-n:] for k in self._fields()))
+
+
+#: The fields of Samples in order; the last, ``means``, is optional.
+FIELDS = ("contexts", "thetas", "covariances", "returns", "means")
 
 
 def check_covariances(covariances: Array, tolerance: float = 1e-8) -> None:

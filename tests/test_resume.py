@@ -389,6 +389,38 @@ def test_truncated_newest_checkpoint_of_an_unfinished_run(tmp_path: Path) -> Non
     assert_tiny_same_run(out, reference)
 
 
+def test_a_format_2_checkpoint_without_proposal_means_resumes_identically(
+    tmp_path: Path,
+) -> None:
+    """Checkpoints of format 3 hold the memory's proposal means (``Samples.means``); one of
+    format 2, without them, is still read, and an unfinished run continues from it as an
+    uninterrupted run does (the default learners do not read the means)."""
+    import npss.experiment.checkpoint as ck
+
+    reference = run(tiny_config(trials=1), tmp_path / "reference")
+    out = tmp_path / "partial"
+    short = tiny_config(trials=1)
+    run(RunConfig.from_dict({**short.as_dict(), "schedule": {**short.as_dict()["schedule"],
+                                                            "iterations": 2}}), out)
+    (out / "config.yaml").write_bytes((reference / "config.yaml").read_bytes())
+    digest = ck.config_digest((out / "config.yaml").read_text(encoding="utf-8"))
+    path = out / "checkpoints" / "trial_000.npz"
+    state = ck.read_checkpoint(path, 0, short)
+    assert state["memory"]["means"].shape == state["memory"]["thetas"].shape
+    legacy = {**state, "memory": {k: v for k, v in state["memory"].items() if k != "means"}}
+    original = ck.FORMAT_VERSION
+    try:
+        ck.FORMAT_VERSION = 2
+        for _ in range(2):  # both generations in the old format
+            ck.save_checkpoint(out, 0, legacy, digest)
+    finally:
+        ck.FORMAT_VERSION = original
+    read = ck.read_checkpoint(path, 0, short)
+    assert "means" not in read["memory"]
+    resume(out, progress=False)
+    assert_tiny_same_run(out, reference)
+
+
 def test_both_checkpoints_damaged_exit_2_and_the_folder_is_unchanged(
     tmp_path: Path, tiny_reference: Path
 ) -> None:

@@ -34,8 +34,12 @@ from npss.experiment.trial import STREAMS
 from npss.registry import make_learner, make_task
 
 CHECKPOINT_DIR = "checkpoints"
-FORMAT_VERSION = 2
+#: Format 3 adds the memory's proposal means (``Samples.means``) as an optional member; format 2
+#: checkpoints (without them) are still read.
+FORMAT_VERSION = 3
+READABLE_FORMATS = (2, 3)
 ARRAYS = ("contexts", "thetas", "covariances", "returns")
+OPTIONAL_ARRAYS = ("means",)
 STATS_INT = ("rollouts",)
 STATS_FLOAT = ("best_mean_return", "final_eval_return", "final_mean_return", "wall_time")
 META_KEYS = frozenset({"format", "npss", "trial", "iteration", "config_sha256", "stats",
@@ -98,7 +102,7 @@ def _checksum(meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> str:
     h = hashlib.sha256()
     body = {k: v for k, v in meta.items() if k != "checksum"}
     h.update(json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False).encode())
-    for name in ARRAYS:
+    for name in (*ARRAYS, *(k for k in OPTIONAL_ARRAYS if k in arrays)):
         a = arrays[name]
         h.update(f"\0{name}\0{a.dtype.str}\0{list(a.shape)}\0".encode())
         h.update(np.ascontiguousarray(a).tobytes())
@@ -112,7 +116,8 @@ def save_checkpoint(
     becomes the previous generation."""
     path = checkpoint_path(out_dir, trial)
     path.parent.mkdir(parents=True, exist_ok=True)
-    arrays = {k: np.ascontiguousarray(state["memory"][k], dtype=np.float64) for k in ARRAYS}
+    arrays = {k: np.ascontiguousarray(state["memory"][k], dtype=np.float64)
+              for k in (*ARRAYS, *OPTIONAL_ARRAYS) if state["memory"].get(k) is not None}
     stats = state["stats"]
     meta: dict[str, Any] = {
         "format": FORMAT_VERSION, "npss": __version__, "trial": int(state["trial"]),
@@ -203,16 +208,18 @@ def read_checkpoint(
     except OSError as error:
         raise bad(f"cannot be read ({error.strerror or error})") from None
     members = {name + ".npy" for name in ("meta", *ARRAYS)}
+    optional = {name + ".npy" for name in OPTIONAL_ARRAYS}
     try:
         with zipfile.ZipFile(io.BytesIO(data)) as archive:
             infos = archive.infolist()
         names = {info.filename for info in infos}
-        if names != members:
+        if not members <= names <= members | optional:
             raise bad(f"not an npss checkpoint (members {sorted(names)})")
         if any(info.file_size > limit for info in infos):
             raise bad("a member is larger than any checkpoint of this run")
         with np.load(io.BytesIO(data), allow_pickle=False) as archive:
-            loaded = {name: archive[name] for name in ("meta", *ARRAYS)}
+            loaded = {name.removesuffix(".npy"): archive[name.removesuffix(".npy")]
+                      for name in sorted(names)}
     except CheckpointError:
         raise
     except Exception as error:  # noqa: BLE001 - any damage of hostile bytes is one message
@@ -220,7 +227,7 @@ def read_checkpoint(
                   f"{_first_line(error)})") from None
     meta = _read_meta(loaded.pop("meta"), bad)
     arrays = loaded
-    if meta.get("format") != FORMAT_VERSION:
+    if meta.get("format") not in READABLE_FORMATS:
         raise bad(f"checkpoint format {meta.get('format')!r} (npss {meta.get('npss')!r}) is not "
                   f"format {FORMAT_VERSION} of this npss {__version__}; continue the run with "
                   "the npss that wrote it, or start it afresh in a new folder")
@@ -303,6 +310,8 @@ def _validated(
     n = arrays["returns"].shape[0] if arrays["returns"].ndim == 1 else -1
     expected = {"contexts": (n, dc), "thetas": (n, d), "covariances": (n, d, d),
                 "returns": (n,)}
+    if "means" in arrays:
+        expected["means"] = (n, d)
     for name, shape in expected.items():
         if arrays[name].shape != shape:
             raise bad(f"{name} has shape {arrays[name].shape}, expected {shape}")
@@ -332,7 +341,7 @@ def _validated(
     if not isinstance(meta["config_sha256"], str):
         raise bad("config_sha256 is not a string")
     return {"trial": trial, "iteration": iteration, "stats": stats,
-            "memory": {name: arrays[name] for name in ARRAYS}, "learner": learner,
+            "memory": {name: arrays[name] for name in expected}, "learner": learner,
             "rngs": rngs}
 
 

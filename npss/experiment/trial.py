@@ -36,7 +36,7 @@ from npss.experiment.config import RunConfig
 from npss.learners.base import TIME_KEYS
 from npss.numerics import available_threads, blas_threads, kept_pool
 from npss.registry import make_learner, make_task
-from npss.samples import Samples
+from npss.samples import FIELDS, Samples
 from npss.tasks.base import Episodes, Task
 
 STREAMS = ("contexts", "exploration", "environment")
@@ -190,7 +190,8 @@ def run_trial(
                 if means is not None:
                     wait([means])
         new = Samples.of_proposals(contexts[valid], proposals.thetas[valid],
-                                   proposals.covariances[valid], episodes.returns[valid])
+                                   proposals.covariances[valid], episodes.returns[valid],
+                                   proposals.means[valid])
         memory = new.last(schedule.keep) if memory is None else memory.append_last(
             new, schedule.keep)
         stats["rollouts"] += int(valid.sum())
@@ -256,7 +257,7 @@ def _state(trial: int, iteration: int, stats: dict[str, Any], memory: Samples, l
     """Everything a checkpoint needs to continue the trial after ``iteration``."""
     return {
         "trial": trial, "iteration": iteration, "stats": dict(stats),
-        "memory": {k: getattr(memory, k) for k in ("contexts", "thetas", "covariances", "returns")},
+        "memory": {k: getattr(memory, k) for k in FIELDS if getattr(memory, k) is not None},
         "learner": learner.state_dict(),
         "rngs": {name: g.bit_generator.state for name, g in streams.items()},
     }
