@@ -33,7 +33,8 @@ def memory_samples(task, n: int, seed: int, spread: float = 0.5) -> Samples:
     thetas = task.optimum(contexts) + spread * rng.normal(size=(n, d))
     factors = rng.normal(size=(n, d, d)) * 0.2
     covariances = factors @ np.swapaxes(factors, 1, 2) + 0.1 * np.eye(d)
-    return Samples(contexts, thetas, covariances, task.evaluate(thetas, contexts))
+    return Samples(contexts, thetas, covariances, task.evaluate(thetas, contexts),
+                   means=task.optimum(contexts))
 
 
 def log_det(matrix: np.ndarray) -> float:
@@ -267,7 +268,7 @@ def test_local_means_equal_a_weighted_ridge_regression(local_features: str) -> N
     queries = rng.uniform(0.2, 0.8, (6, 2))
     weights = np.exp(-0.5 * ((unit[None] - queries[:, None]) ** 2).sum(axis=2) / 0.3**2)
     config = LocalFitConfig(local_features=local_features)
-    means = fit_local_means(memory, weights, queries, config)
+    means = fit_local_means(memory, weights, weights, queries, config)
     offsets = unit - unit.mean(axis=0)
     features = offsets if local_features == "linear" else np.concatenate([offsets, offsets**2], 1)
     for j, query in enumerate(queries):
@@ -310,7 +311,7 @@ def test_quadratic_means_equal_a_ridge_regression_on_polynomial_features() -> No
         memory = prepare_memory(samples, task.context_low, task.context_high,
                                 local_features=local_features)
         config = LocalFitConfig(local_features=local_features)
-        means = fit_local_means(memory, weights, queries, config)
+        means = fit_local_means(memory, weights, weights, queries, config)
         errors[local_features] = np.abs(means - truth(queries)).max()
     poly = PolynomialFeatures(degree=2, include_bias=False)
     features = poly.fit_transform(unit - unit.mean(axis=0))
@@ -456,13 +457,19 @@ def test_learns_the_contextual_quadratic(name: str) -> None:
     assert -task.evaluate(proposals.means, contexts).mean() < 0.3 * prior_cost
 
 
-@pytest.mark.parametrize("name", (*LOCAL_LEARNERS, "creps"))
-def test_predict_mean_gives_the_means_of_ask(name: str) -> None:
+STEPS_AND_CORRECTION = {"covariance_source": "steps", "mean_correction_width": 0.7}
+
+
+@pytest.mark.parametrize(("name", "options"), [
+    *((name, {}) for name in (*LOCAL_LEARNERS, "creps")),
+    *((name, STEPS_AND_CORRECTION) for name in LOCAL_LEARNERS)])
+def test_predict_mean_gives_the_means_of_ask(name: str, options: dict) -> None:
     """The held-out evaluation's mean-only path (no Sigma_old, CECER or sampling) gives the
     means of ``ask`` bit for bit, before the first tell and after it, over several chunks, at the
-    hole task's dimensions (D = 30, d_c = 3), so the logged evaluation is unchanged."""
+    hole task's dimensions (D = 30, d_c = 3), so the logged evaluation is unchanged; also with
+    the steps' covariance and the corrected mean."""
     task = npss.make_task("quadratic", param_dim=30, context_dim=3)
-    learner = make(name, task, **({} if name == "creps" else {"query_chunk": 40}))
+    learner = make(name, task, **({} if name == "creps" else {"query_chunk": 40}), **options)
     contexts = task.sample_contexts(100, np.random.default_rng(5))
     np.testing.assert_array_equal(learner.predict_mean(contexts),
                                   learner.ask(contexts, np.random.default_rng(0)).means)

@@ -12,6 +12,12 @@ hybrid) and the locality q (Q, n)::
     S = sum_i p_i r_i r_i^T around the new fit,  Sigma_old(c*) = sum_{i in G} q_i Sigma_i / q(G)
     Sigma* = CECER(S, Sigma_old(c*), gamma)
 
+Two options change the published fit (``LocalFitConfig``; docs/algorithms.md#sec-6.3):
+``covariance_source`` = "steps" takes S from the exploration steps, S = sum_i p_i s_i s_i^T with
+s_i = theta_i - mu_i and mu_i the proposal mean that drew theta_i (``Samples.means``), instead of
+the residuals r_i; ``mean_correction_width`` = w in (0, 1) adds to mu(c*) the weighted mean
+residual of a window w times as wide, sum_i p'_i r_i with p' = P q^(1 / w^2 - 1) normalised.
+
 ``local_features`` = "squares" appends the squares (c^_i - c-bar)^2 of each coordinate to x_i,
 "quadratic" also the products of every pair of coordinates (the full quadratic in c^).
 
@@ -44,7 +50,14 @@ from npss.fitting.regression import (
     solve_moments,
     weighted_moments,
 )
-from npss.numerics import blas_threads, jittered_cholesky, kept_pool, pack, unpack
+from npss.numerics import (
+    blas_threads,
+    jittered_cholesky,
+    kept_pool,
+    pack,
+    packed_products,
+    unpack,
+)
 from npss.preprocessing import linear_features, standardise_returns
 from npss.samples import Array, Samples
 from npss.weighting.locality import Locality, adaptive_locality, locality_coordinates
@@ -53,6 +66,7 @@ ENTROPY_REFERENCES = ("previous", "memory")
 ENTROPY_TARGETS = ("covariance", "entropy")
 ENTROPY_RULES = ("bound", "schedule")
 LOCAL_FEATURES = ("linear", "squares", "quadratic")
+COVARIANCE_SOURCES = ("residuals", "steps")
 
 
 #: Upper bound of ``gamma_per_dim`` (nats per parameter and iteration): far above any useful
@@ -184,6 +198,22 @@ class LocalFitConfig:
     the colliding episodes (20-41 % of the memory) have weights below 1e-38 in every query, the
     others above 1e-10; at 36 % the moment GEMM of 600 queries at n = 3000 took 31 ms instead of
     41 ms and the fitting step of an ask 8-11 ms less (docs/algorithms.md#sec-8.2)."""
+    covariance_source: str = "residuals"
+    """Where CECER's sample covariance S comes from: "residuals", the weighted residuals of the
+    local regression, S = sum_i p_i r_i r_i^T (the locally weighted linear Gaussian, as
+    published), or "steps", the weighted exploration steps, S = sum_i p_i s_i s_i^T with s_i =
+    theta_i - mu_i around the mean mu_i of the proposal that drew theta_i (``Samples.means``;
+    the weighted steps about the old mean, as in CMA-ES's rank-mu update). The residuals also
+    hold the local model's misfit across the kernel window and the mean's drift over the
+    memory's generations, which keep the exploration wide along the directions that move the
+    hole task's tip (docs/ablations.md, sections 17 and 46). Default (not from the paper): the
+    published "residuals"."""
+    mean_correction_width: float = 0.0
+    """0: the mean is the local regression's mu(c*) = beta^T x*, as published. w in (0, 1): the
+    weighted mean residual of a window w times as wide is added, mu(c*) + sum_i p'_i (theta_i -
+    beta^T x_i) with p' = P q^(1 / w^2 - 1) normalised (q^(1 / w^2) is the Gaussian locality
+    at w h): a local-constant correction of the regression's bias across its window
+    ("twicing"). Default (not from the paper): 0 (docs/ablations.md, sections 45 and 46)."""
     fit_threads: int = 1
     """BLAS threads of the local fit (0: the BLAS default). Default (not from the paper):
     measured on this 2-core machine, 2 threads made the memory learner's ask ~10 % faster when
@@ -218,6 +248,13 @@ class LocalFitConfig:
         if self.entropy_rule not in ENTROPY_RULES:
             raise ValueError(f"learner.entropy_rule must be one of {ENTROPY_RULES}, "
                              f"got {self.entropy_rule!r}")
+        if self.covariance_source not in COVARIANCE_SOURCES:
+            raise ValueError(f"learner.covariance_source must be one of {COVARIANCE_SOURCES}, "
+                             f"got {self.covariance_source!r}")
+        width = float(self.mean_correction_width)
+        if not (width == 0.0 or 0.0 < width < 1.0):
+            raise ValueError("learner.mean_correction_width must be 0 (no correction) or lie "
+                             f"in (0, 1), got {self.mean_correction_width}")
         if int(self.fit_threads) < 0:
             raise ValueError(f"learner.fit_threads must be >= 0, got {self.fit_threads}")
         if int(self.query_threads) > 1 and int(self.fit_threads) != 1:
@@ -235,8 +272,10 @@ class MemoryArrays:
     their mean c-bar (d_c,), dual features phi = c^ - c-bar (n, d_c), standardised returns (n,)
     and whether they were degenerate, the regression design on x = [1, c^ - c-bar], the stored
     covariances packed (n, D (D + 1) / 2), the size of the newest generation (the last
-    ``newest`` rows), and the stored covariances' log determinants (n,) (None unless the
-    entropy target needs them; NaN on rows the entropy reference does not read)."""
+    ``newest`` rows), the stored covariances' log determinants (n,) (None unless the
+    entropy target needs them; NaN on rows the entropy reference does not read), and the
+    exploration steps' outer products s_i s_i^T packed (n, D (D + 1) / 2) (None unless
+    ``covariance_source`` = "steps")."""
 
     contexts: Array
     centre: Array
@@ -248,6 +287,7 @@ class MemoryArrays:
     newest: int = 0
     log_dets: Array | None = None
     local_features: str = "linear"
+    packed_steps: Array | None = None
 
 
 @dataclass(frozen=True)
@@ -271,7 +311,7 @@ class LocalPolicies:
 def prepare_memory(
     samples: Samples, low: Array, high: Array, newest: int | None = None,
     log_dets: str | None = None, return_transform: str = "none", local_features: str = "linear",
-    bandwidth_scales: tuple[float, ...] | None = None,
+    bandwidth_scales: tuple[float, ...] | None = None, steps: bool = False,
 ) -> MemoryArrays:
     """The query-independent precomputation over the memory (cheap, done once per ``tell``):
     ``newest`` rows form the newest generation (None: all), ``log_dets`` also computes log det
@@ -280,8 +320,12 @@ def prepare_memory(
     applied to the returns before they are standardised
     (``npss.preprocessing.transform_returns``); ``local_features`` selects the regression inputs
     (``LocalFitConfig.local_features``); the contexts are in the locality's coordinates
-    (``npss.weighting.locality.locality_coordinates`` with ``bandwidth_scales``)."""
+    (``npss.weighting.locality.locality_coordinates`` with ``bandwidth_scales``); ``steps`` also
+    packs the outer products of the exploration steps theta_i - mu_i (``Samples.means``)."""
     n = len(samples)
+    if steps and samples.means is None:
+        raise ValueError("learner.covariance_source=steps needs the proposal means of the "
+                         "memory's samples (Samples.means), which these samples lack")
     newest = n if newest is None else int(min(max(newest, 1), n))
     dets = None
     if log_dets:
@@ -305,6 +349,7 @@ def prepare_memory(
         newest=newest,
         log_dets=dets,
         local_features=local_features,
+        packed_steps=packed_products(samples.thetas - samples.means) if steps else None,
     )
 
 
@@ -427,21 +472,40 @@ def fit_local(
 
 
 def fit_local_means(
-    memory: MemoryArrays, weights: Array, queries: Array, config: LocalFitConfig
+    memory: MemoryArrays, weights: Array, q: Array, queries: Array, config: LocalFitConfig
 ) -> Array:
     """Step 3 of docs/algorithms.md#sec-6.3 alone, the local means mu(c*) (m, D) for fit weights
-    (m, n) and box-normalised queries (m, d_c): the held-out evaluation of the policy mean needs
-    no covariance (Sigma_old, CECER). The moments come from the same GEMM as in ``fit_local``
-    (with the second moments, which are not used): a product over fewer columns may round
-    differently (2e-14 with ``local_features`` = "squares"), and this way the means are those of
+    (m, n), the locality q (m, n; read by ``mean_correction_width`` only) and box-normalised
+    queries (m, d_c): the held-out evaluation of the policy mean needs no covariance
+    (Sigma_old, CECER). The moments come from the same GEMM as in ``fit_local`` (with the
+    second moments, which are not used): a product over fewer columns may round differently
+    (2e-14 with ``local_features`` = "squares"), and this way the means are those of
     ``fit_local`` bit for bit."""
     with blas_threads(config.fit_threads):
         design = memory.design
         offsets = regression_features(queries - memory.centre, memory.local_features)
-        moments = weighted_moments(design, weights, column_floor=config.moment_weight_floor)
+        second = config.covariance_source == "residuals"
+        moments = weighted_moments(design, weights, second=second,
+                                   column_floor=config.moment_weight_floor)
         ridge = slope_ridge(moments.gram, offsets, config.ridge_scale)
         beta = solve_mean(design, moments, ridge, np.arange(design.inputs.shape[1]) > 0)
-        return _local_mean(offsets, beta)
+        return _corrected(_local_mean(offsets, beta), design, weights, q, beta, config)
+
+
+def mean_correction(design: Design, weights: Array, q: Array, beta: Array, width: float) -> Array:
+    """The weighted mean residual (m, D) of the fit beta (m, k, D) in a window ``width`` (0 < w <
+    1) times as wide as the locality q (m, n): sum_i p'_i (theta_i - beta^T x_i) with p' =
+    weights q^(1 / w^2 - 1), normalised per row (``LocalFitConfig.mean_correction_width``)."""
+    narrow = weights * q ** (1.0 / width**2 - 1.0)
+    narrow /= np.maximum(narrow.sum(axis=1, keepdims=True), np.finfo(float).tiny)
+    fitted = np.einsum("mk,mkd->md", narrow @ design.inputs, beta)
+    return narrow @ design.centred + design.mean - fitted
+
+
+def _corrected(mean: Array, design: Design, weights: Array, q: Array, beta: Array,
+               config: LocalFitConfig) -> Array:
+    width = float(config.mean_correction_width)
+    return mean if width == 0.0 else mean + mean_correction(design, weights, q, beta, width)
 
 
 def _local_mean(offsets: Array, beta: Array) -> Array:
@@ -456,12 +520,24 @@ def _fit_local(
 ) -> LocalPolicies:
     design = memory.design
     offsets = regression_features(queries - memory.centre, memory.local_features)
-    moments = weighted_moments(design, weights, column_floor=config.moment_weight_floor)
-    ridge = slope_ridge(moments.gram, offsets, config.ridge_scale)
     penalise = np.arange(design.inputs.shape[1]) > 0
-    fit = solve_moments(design, moments, weights, ridge, penalise, config.psd_tolerance)
-    mean = _local_mean(offsets, fit.beta)
-    dim = mean.shape[1]
+    if config.covariance_source == "steps":
+        moments = weighted_moments(design, weights, second=False,
+                                   column_floor=config.moment_weight_floor)
+        ridge = slope_ridge(moments.gram, offsets, config.ridge_scale)
+        beta = solve_mean(design, moments, ridge, penalise)
+        dim = beta.shape[2]
+        normalised = weights / np.maximum(weights.sum(axis=1, keepdims=True),
+                                          np.finfo(float).tiny)
+        sample_cov = unpack(normalised @ memory.packed_steps, dim)
+        recomputed = np.zeros(offsets.shape[0], dtype=bool)
+    else:
+        moments = weighted_moments(design, weights, column_floor=config.moment_weight_floor)
+        ridge = slope_ridge(moments.gram, offsets, config.ridge_scale)
+        fit = solve_moments(design, moments, weights, ridge, penalise, config.psd_tolerance)
+        beta, sample_cov, recomputed = fit.beta, fit.covariance, fit.recomputed
+        dim = beta.shape[2]
+    mean = _corrected(_local_mean(offsets, beta), design, weights, q, beta, config)
     rows, reference = reference_weights(q, memory.newest, config.entropy_reference)
     old_cov = unpack(reference @ memory.packed_covariances[rows], dim)
     old_chol, old_cov, old_jittered = old_cholesky(old_cov, config.jitter_scale)
@@ -475,7 +551,7 @@ def _fit_local(
         mean_log_det /= np.maximum(reference[:, finite].sum(axis=1), np.finfo(float).tiny)
         gap = np.maximum(0.5 * (old_log_det - mean_log_det), 0.0)  # Jensen: log det is concave
     share = float(config.entropy_uniform_share)
-    result = cecer(fit.covariance, old_cov, (1.0 - share) * gamma + gap, old_chol,
+    result = cecer(sample_cov, old_cov, (1.0 - share) * gamma + gap, old_chol,
                    config.cecer_bisection_steps,
                    float(config.cecer_max_expansion) or np.inf)
     if share > 0:
@@ -489,7 +565,7 @@ def _fit_local(
         entropy=result.entropy,
         old_entropy=result.old_entropy,
         old_jittered=old_jittered,
-        psd_recomputed=fit.recomputed,
+        psd_recomputed=recomputed,
         ridge=ridge,
         target_gap=gap,
     )
@@ -575,7 +651,7 @@ def fit_query_means(
     def chunk(rows: slice) -> Array:
         locality = adaptive_locality(queries[rows], memory.contexts, config, min_ess)
         weights, _ = weigh(locality)
-        return fit_local_means(memory, weights, queries[rows], config)
+        return fit_local_means(memory, weights, locality.q, queries[rows], config)
 
     return np.concatenate(map_chunks(chunk, queries.shape[0], config.query_chunk,
                                      config.query_threads))
@@ -613,5 +689,6 @@ def prepare_for_fit(
                             log_dets=reference_rows if config.entropy_target == "entropy" else None,
                             return_transform=getattr(config, "return_transform", "none"),
                             local_features=config.local_features,
-                            bandwidth_scales=config.bandwidth_scales)
+                            bandwidth_scales=config.bandwidth_scales,
+                            steps=config.covariance_source == "steps")
     return memory, {"generation_size": float(memory.newest)}
