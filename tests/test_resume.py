@@ -368,18 +368,26 @@ def assert_tiny_same_run(resumed: Path, reference: Path) -> None:
     assert len(messages["/trials"]) == len(expected["/trials"])
 
 
-def test_truncated_newest_checkpoint_of_an_unfinished_run(tmp_path: Path) -> None:
-    """A run killed mid-way whose newest checkpoint is torn finishes like an uninterrupted run."""
+def unfinished_run(tmp_path: Path) -> tuple[Path, Path, str]:
+    """A finished tiny one-trial run (the reference) and the same run stopped after iteration 2
+    with the reference's config.yaml, and that config's digest for rewriting its checkpoints."""
+    from npss.experiment.checkpoint import config_digest
+
     reference = run(tiny_config(trials=1), tmp_path / "reference")
     out = tmp_path / "partial"
     short = tiny_config(trials=1)
     run(RunConfig.from_dict({**short.as_dict(), "schedule": {**short.as_dict()["schedule"],
                                                             "iterations": 2}}), out)
     (out / "config.yaml").write_bytes((reference / "config.yaml").read_bytes())
-    # the checkpoints of the shorter run recorded its config: rewrite them as this run's own
-    from npss.experiment.checkpoint import config_digest, read_checkpoint, save_checkpoint
+    return reference, out, config_digest((out / "config.yaml").read_text(encoding="utf-8"))
 
-    digest = config_digest((out / "config.yaml").read_text(encoding="utf-8"))
+
+def test_truncated_newest_checkpoint_of_an_unfinished_run(tmp_path: Path) -> None:
+    """A run killed mid-way whose newest checkpoint is torn finishes like an uninterrupted run."""
+    from npss.experiment.checkpoint import read_checkpoint, save_checkpoint
+
+    reference, out, digest = unfinished_run(tmp_path)
+    # the checkpoints of the shorter run recorded its config: rewrite them as this run's own
     for name in ("trial_000.prev.npz", "trial_000.npz"):
         state = read_checkpoint(out / "checkpoints" / name, 0, tiny_config(trials=1))
         save_checkpoint(out, 0, state, digest)
@@ -397,13 +405,8 @@ def test_a_format_2_checkpoint_without_proposal_means_resumes_identically(
     uninterrupted run does (the default learners do not read the means)."""
     import npss.experiment.checkpoint as ck
 
-    reference = run(tiny_config(trials=1), tmp_path / "reference")
-    out = tmp_path / "partial"
+    reference, out, digest = unfinished_run(tmp_path)
     short = tiny_config(trials=1)
-    run(RunConfig.from_dict({**short.as_dict(), "schedule": {**short.as_dict()["schedule"],
-                                                            "iterations": 2}}), out)
-    (out / "config.yaml").write_bytes((reference / "config.yaml").read_bytes())
-    digest = ck.config_digest((out / "config.yaml").read_text(encoding="utf-8"))
     path = out / "checkpoints" / "trial_000.npz"
     state = ck.read_checkpoint(path, 0, short)
     assert state["memory"]["means"].shape == state["memory"]["thetas"].shape
