@@ -40,7 +40,7 @@ class Samples:
         """Own read-only float64 copies of the fields, checked: shapes, finite values and, with
         ``covariances``, ``check_covariances``."""
         arrays = {}
-        for name in FIELDS if self.means is not None else FIELDS[:-1]:
+        for name in self._fields():
             value = np.asarray(getattr(self, name), dtype=np.float64)
             if value.flags.writeable:  # a private, read-only copy (read-only views are shared)
                 value = value.copy()

@@ -496,10 +496,14 @@ def mean_correction(design: Design, weights: Array, q: Array, beta: Array, width
     """The weighted mean residual (m, D) of the fit beta (m, k, D) in a window ``width`` (0 < w <
     1) times as wide as the locality q (m, n): sum_i p'_i (theta_i - beta^T x_i) with p' =
     weights q^(1 / w^2 - 1), normalised per row (``LocalFitConfig.mean_correction_width``)."""
-    narrow = weights * q ** (1.0 / width**2 - 1.0)
-    narrow /= np.maximum(narrow.sum(axis=1, keepdims=True), np.finfo(float).tiny)
+    narrow = _row_normalised(weights * q ** (1.0 / width**2 - 1.0))
     fitted = np.einsum("mk,mkd->md", narrow @ design.inputs, beta)
     return narrow @ design.centred + design.mean - fitted
+
+
+def _row_normalised(weights: Array) -> Array:
+    """weights (m, n) with every row summed to 1 (an all-zero row stays 0)."""
+    return weights / np.maximum(weights.sum(axis=1, keepdims=True), np.finfo(float).tiny)
 
 
 def _corrected(mean: Array, design: Design, weights: Array, q: Array, beta: Array,
@@ -521,22 +525,18 @@ def _fit_local(
     design = memory.design
     offsets = regression_features(queries - memory.centre, memory.local_features)
     penalise = np.arange(design.inputs.shape[1]) > 0
-    if config.covariance_source == "steps":
-        moments = weighted_moments(design, weights, second=False,
-                                   column_floor=config.moment_weight_floor)
-        ridge = slope_ridge(moments.gram, offsets, config.ridge_scale)
+    steps = config.covariance_source == "steps"  # S from the steps: no second moments of theta
+    moments = weighted_moments(design, weights, second=not steps,
+                               column_floor=config.moment_weight_floor)
+    ridge = slope_ridge(moments.gram, offsets, config.ridge_scale)
+    dim = design.centred.shape[1]
+    if steps:
         beta = solve_mean(design, moments, ridge, penalise)
-        dim = beta.shape[2]
-        normalised = weights / np.maximum(weights.sum(axis=1, keepdims=True),
-                                          np.finfo(float).tiny)
-        sample_cov = unpack(normalised @ memory.packed_steps, dim)
+        sample_cov = unpack(_row_normalised(weights) @ memory.packed_steps, dim)
         recomputed = np.zeros(offsets.shape[0], dtype=bool)
     else:
-        moments = weighted_moments(design, weights, column_floor=config.moment_weight_floor)
-        ridge = slope_ridge(moments.gram, offsets, config.ridge_scale)
         fit = solve_moments(design, moments, weights, ridge, penalise, config.psd_tolerance)
         beta, sample_cov, recomputed = fit.beta, fit.covariance, fit.recomputed
-        dim = beta.shape[2]
     mean = _corrected(_local_mean(offsets, beta), design, weights, q, beta, config)
     rows, reference = reference_weights(q, memory.newest, config.entropy_reference)
     old_cov = unpack(reference @ memory.packed_covariances[rows], dim)
