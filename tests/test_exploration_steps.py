@@ -1,8 +1,9 @@
-"""The local fit's two options beyond the published one (docs/algorithms.md#sec-6.3): CECER's
+"""The local fit's options beyond the published one (docs/algorithms.md#sec-6.3): CECER's
 sample covariance from the exploration steps theta_i - mu_i (``covariance_source`` = "steps"),
-and the mean corrected by the weighted mean residual of a narrower window
-(``mean_correction_width``), each against the sums written out per query; and the proposal means
-they read (``Samples.means``): kept by the FIFO memory, in the checkpoints, validated."""
+or blended into the residuals' (``steps_share``), and the mean corrected by the weighted mean
+residual of a narrower window (``mean_correction_width``), each against the sums written out per
+query; and the proposal means they read (``Samples.means``): kept by the FIFO memory, in the
+checkpoints, validated."""
 
 from __future__ import annotations
 
@@ -69,6 +70,31 @@ def test_steps_covariance_is_the_weighted_second_moment_of_the_steps() -> None:
     np.testing.assert_array_equal(policies.lam, 1.0)
 
 
+@pytest.mark.parametrize("share", [0.25, 0.5, 1.0])
+def test_steps_share_blends_the_two_sample_covariances(share: float) -> None:
+    """S = (1 - a) S_residuals + a S_steps; with gamma = 0 and tiny stored covariances CECER
+    keeps S (lambda = 1), so Sigma* is S. The mean is the published one, and a = 0 is the
+    published fit itself."""
+    s = samples(old_scale=1e-8)
+    queries = np.random.default_rng(4).uniform(0.2, 0.8, (5, 2))
+    fit = {}
+    for name, options in (("residuals", {}), ("steps", {"covariance_source": "steps"}),
+                          ("blend", {"steps_share": share})):
+        memory = prepare_memory(s, TASK.context_low, TASK.context_high, steps=name == "steps",
+                                steps_share=options.get("steps_share", 0.0))
+        p, q = weights_and_locality(memory, queries)
+        config = LocalFitConfig(gamma_per_dim=0.0, **options)
+        fit[name] = fit_local(memory, p, q, queries, config)
+        if name == "blend":
+            with pytest.raises(ValueError, match="the memory's design blends steps_share"):
+                fit_local(memory, p, q, queries, LocalFitConfig())
+    expected = (1 - share) * fit["residuals"].covariance + share * fit["steps"].covariance
+    np.testing.assert_allclose(fit["blend"].covariance, expected, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(fit["blend"].mean, fit["residuals"].mean, rtol=1e-12, atol=1e-13)
+    np.testing.assert_array_equal(fit["blend"].lam, 1.0)
+    assert np.abs(fit["steps"].covariance - fit["residuals"].covariance).max() > 1e-3
+
+
 @pytest.mark.parametrize("width", [0.5, 0.8])
 def test_corrected_mean_adds_the_narrow_windows_mean_residual(width: float) -> None:
     """mu(c*) + sum_i p'_i (theta_i - beta^T x_i), p' = p q^(1 / w^2 - 1) normalised, in ask
@@ -102,18 +128,26 @@ def test_corrected_mean_adds_the_narrow_windows_mean_residual(width: float) -> N
 @pytest.mark.parametrize(("key", "value", "words"), [
     ("covariance_source", "noise", "covariance_source must be one of"),
     ("mean_correction_width", 1.0, "mean_correction_width must be 0"),
-    ("mean_correction_width", -0.5, "mean_correction_width must be 0")])
+    ("mean_correction_width", -0.5, "mean_correction_width must be 0"),
+    ("steps_share", 1.5, r"steps_share must lie in \[0, 1\]"),
+    ("steps_share", -0.1, r"steps_share must lie in \[0, 1\]")])
 def test_options_are_validated(key: str, value, words: str) -> None:
     for name in ("memory", "hybrid"):
         with pytest.raises(ValueError, match=words):
             npss.make_learner(name, TASK, **{key: value})
 
 
-def test_steps_need_the_proposal_means() -> None:
+def test_steps_share_needs_the_residuals() -> None:
+    with pytest.raises(ValueError, match="steps_share blends .*covariance_source=residuals"):
+        npss.make_learner("memory", TASK, covariance_source="steps", steps_share=0.5)
+
+
+@pytest.mark.parametrize("options", [{"covariance_source": "steps"}, {"steps_share": 0.5}])
+def test_steps_need_the_proposal_means(options: dict) -> None:
     s = samples()
     bare = Samples(s.contexts, s.thetas, s.covariances, s.returns)
-    learner = npss.make_learner("hybrid", TASK, covariance_source="steps", cv_every=0)
-    with pytest.raises(ValueError, match="covariance_source=steps needs the proposal means"):
+    learner = npss.make_learner("hybrid", TASK, cv_every=0, **options)
+    with pytest.raises(ValueError, match="needs the proposal means"):
         learner.tell(bare)
     learner.tell(s)  # with them it learns
 

@@ -105,6 +105,32 @@ def test_failing_psd_check_recomputes_exactly() -> None:
     np.testing.assert_allclose(forced.covariance, usual.covariance, rtol=1e-9, atol=1e-14)
 
 
+@pytest.mark.parametrize("share", [0.3, 1.0])
+def test_steps_share_blends_the_steps_into_the_residual_covariance(share: float) -> None:
+    """S_a = (1 - a) S + a sum_i p_i s_i s_i^T from the blended design, the same in the moment
+    form and in the exact recompute of rows that fail the PSD check; the fit's beta is the
+    unblended one."""
+    inputs, targets, weights = problem(7, offset=3.0)
+    steps = np.random.default_rng(8).normal(size=targets.shape)
+    penalise = np.array([False, True, True])
+    plain = prepare_design(inputs, targets)
+    blended = prepare_design(inputs, targets, steps, share)
+    usual = solve_moments(plain, weighted_moments(plain, weights), weights, 0.01, penalise)
+    fit = solve_moments(blended, weighted_moments(blended, weights), weights, 0.01, penalise)
+    forced = solve_moments(blended, weighted_moments(blended, weights), weights, 0.01, penalise,
+                           psd_tolerance=-1.0)
+    assert forced.recomputed.all() and not fit.recomputed.any()
+    for j, p in enumerate(weights):
+        expected = (1 - share) * usual.covariance[j] + share * (p[:, None] * steps).T @ steps
+        np.testing.assert_allclose(fit.covariance[j], expected, rtol=1e-9, atol=1e-13)
+        np.testing.assert_allclose(forced.covariance[j], expected, rtol=1e-9, atol=1e-13)
+    np.testing.assert_allclose(fit.beta, usual.beta, rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="steps must be finite with the targets' shape"):
+        prepare_design(inputs, targets, steps[:, :2], share)
+    with pytest.raises(ValueError, match=r"steps_share must lie in \[0, 1\]"):
+        prepare_design(inputs, targets, steps, 1.5)
+
+
 def test_cancellation_is_detected_and_repaired() -> None:
     """Targets spread 1e7 across contexts with residuals ~1e-5: the moment form cancels."""
     rng = np.random.default_rng(6)

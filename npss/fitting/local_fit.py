@@ -12,10 +12,11 @@ hybrid) and the locality q (Q, n)::
     S = sum_i p_i r_i r_i^T around the new fit,  Sigma_old(c*) = sum_{i in G} q_i Sigma_i / q(G)
     Sigma* = CECER(S, Sigma_old(c*), gamma)
 
-Two options change the published fit (``LocalFitConfig``; docs/algorithms.md#sec-6.3):
+Three options change the published fit (``LocalFitConfig``; docs/algorithms.md#sec-6.3):
 ``covariance_source`` = "steps" takes S from the exploration steps, S = sum_i p_i s_i s_i^T with
 s_i = theta_i - mu_i and mu_i the proposal mean that drew theta_i (``Samples.means``), instead of
-the residuals r_i; ``mean_correction_width`` = w in (0, 1) adds to mu(c*) the weighted mean
+the residuals r_i, and ``steps_share`` = a blends the two, S = (1 - a) S_residuals + a S_steps;
+``mean_correction_width`` = w in (0, 1) adds to mu(c*) the weighted mean
 residual of a window w times as wide, sum_i p'_i r_i with p' = P q^(1 / w^2 - 1) normalised.
 
 ``local_features`` = "squares" appends the squares (c^_i - c-bar)^2 of each coordinate to x_i,
@@ -208,6 +209,15 @@ class LocalFitConfig:
     memory's generations, which keep the exploration wide along the directions that move the
     hole task's tip (docs/ablations.md, sections 17 and 46). Default (not from the paper): the
     published "residuals"."""
+    steps_share: float = 0.0
+    """With ``covariance_source`` = "residuals", the share a in [0, 1] of CECER's sample
+    covariance taken from the exploration steps: S = (1 - a) S_residuals + a S_steps (S_steps as
+    for "steps"; a = 0 is the published fit, a = 1 the steps alone). A shrinkage between the two
+    estimators: the residuals keep the exploration covering the local model's misfit and the
+    mean's drift, which the mean needs, and the steps narrow the spread of the hole task's tip
+    (docs/ablations.md, sections 17, 46 and 47). Default (not from the paper): 0; the hybrid's
+    ``hole`` default (``HybridLearner.task_defaults``) is measured in docs/ablations.md section
+    47."""
     mean_correction_width: float = 0.0
     """0: the mean is the local regression's mu(c*) = beta^T x*, as published. w in (0, 1): the
     weighted mean residual of a window w times as wide is added, mu(c*) + sum_i p'_i (theta_i -
@@ -251,6 +261,13 @@ class LocalFitConfig:
         if self.covariance_source not in COVARIANCE_SOURCES:
             raise ValueError(f"learner.covariance_source must be one of {COVARIANCE_SOURCES}, "
                              f"got {self.covariance_source!r}")
+        share = float(self.steps_share)
+        if not 0.0 <= share <= 1.0:
+            raise ValueError(f"learner.steps_share must lie in [0, 1], got {self.steps_share}")
+        if share > 0.0 and self.covariance_source != "residuals":
+            raise ValueError("learner.steps_share blends the steps into the residuals' "
+                             "covariance: it needs learner.covariance_source=residuals, got "
+                             f"{self.covariance_source!r}")
         width = float(self.mean_correction_width)
         if not (width == 0.0 or 0.0 < width < 1.0):
             raise ValueError("learner.mean_correction_width must be 0 (no correction) or lie "
@@ -312,6 +329,7 @@ def prepare_memory(
     samples: Samples, low: Array, high: Array, newest: int | None = None,
     log_dets: str | None = None, return_transform: str = "none", local_features: str = "linear",
     bandwidth_scales: tuple[float, ...] | None = None, steps: bool = False,
+    steps_share: float = 0.0,
 ) -> MemoryArrays:
     """The query-independent precomputation over the memory (cheap, done once per ``tell``):
     ``newest`` rows form the newest generation (None: all), ``log_dets`` also computes log det
@@ -321,11 +339,15 @@ def prepare_memory(
     (``npss.preprocessing.transform_returns``); ``local_features`` selects the regression inputs
     (``LocalFitConfig.local_features``); the contexts are in the locality's coordinates
     (``npss.weighting.locality.locality_coordinates`` with ``bandwidth_scales``); ``steps`` also
-    packs the outer products of the exploration steps theta_i - mu_i (``Samples.means``)."""
+    packs the outer products of the exploration steps theta_i - mu_i (``Samples.means``), and
+    ``steps_share`` blends them into the design's second moments
+    (``LocalFitConfig.steps_share``)."""
     n = len(samples)
-    if steps and samples.means is None:
-        raise ValueError("learner.covariance_source=steps needs the proposal means of the "
-                         "memory's samples (Samples.means), which these samples lack")
+    share = float(steps_share)
+    if (steps or share > 0.0) and samples.means is None:
+        raise ValueError("learner.covariance_source=steps (or learner.steps_share > 0) needs "
+                         "the proposal means of the memory's samples (Samples.means), which "
+                         "these samples lack")
     newest = n if newest is None else int(min(max(newest, 1), n))
     dets = None
     if log_dets:
@@ -344,7 +366,8 @@ def prepare_memory(
         features=features,
         returns=returns,
         degenerate=degenerate,
-        design=prepare_design(inputs, samples.thetas),
+        design=prepare_design(inputs, samples.thetas,
+                              samples.thetas - samples.means if share > 0.0 else None, share),
         packed_covariances=pack(samples.covariances),
         newest=newest,
         log_dets=dets,
@@ -501,6 +524,12 @@ def mean_correction(design: Design, weights: Array, q: Array, beta: Array, width
     return narrow @ design.centred + design.mean - fitted
 
 
+def step_covariance(memory: MemoryArrays, weights: Array) -> Array:
+    """S_steps = sum_i p_i s_i s_i^T (m, D, D) for fit weights (m, n), p normalised per row, s_i
+    = theta_i - mu_i the exploration steps (one GEMM over their packed outer products)."""
+    return unpack(_row_normalised(weights) @ memory.packed_steps, memory.design.centred.shape[1])
+
+
 def _row_normalised(weights: Array) -> Array:
     """weights (m, n) with every row summed to 1 (an all-zero row stays 0)."""
     return weights / np.maximum(weights.sum(axis=1, keepdims=True), np.finfo(float).tiny)
@@ -523,6 +552,9 @@ def _fit_local(
     memory: MemoryArrays, weights: Array, q: Array, queries: Array, config: LocalFitConfig
 ) -> LocalPolicies:
     design = memory.design
+    if design.steps_share != float(config.steps_share):
+        raise ValueError(f"the memory's design blends steps_share={design.steps_share}, the "
+                         f"fit asks for {config.steps_share} (prepare_memory(steps_share=...))")
     offsets = regression_features(queries - memory.centre, memory.local_features)
     penalise = np.arange(design.inputs.shape[1]) > 0
     steps = config.covariance_source == "steps"  # S from the steps: no second moments of theta
@@ -532,9 +564,9 @@ def _fit_local(
     dim = design.centred.shape[1]
     if steps:
         beta = solve_mean(design, moments, ridge, penalise)
-        sample_cov = unpack(_row_normalised(weights) @ memory.packed_steps, dim)
+        sample_cov = step_covariance(memory, weights)
         recomputed = np.zeros(offsets.shape[0], dtype=bool)
-    else:
+    else:  # the residuals' S, with the steps blended in by the design (``steps_share``)
         fit = solve_moments(design, moments, weights, ridge, penalise, config.psd_tolerance)
         beta, sample_cov, recomputed = fit.beta, fit.covariance, fit.recomputed
     mean = _corrected(_local_mean(offsets, beta), design, weights, q, beta, config)
@@ -690,5 +722,6 @@ def prepare_for_fit(
                             return_transform=getattr(config, "return_transform", "none"),
                             local_features=config.local_features,
                             bandwidth_scales=config.bandwidth_scales,
-                            steps=config.covariance_source == "steps")
+                            steps=config.covariance_source == "steps",
+                            steps_share=config.steps_share)
     return memory, {"generation_size": float(memory.newest)}

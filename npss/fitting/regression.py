@@ -38,12 +38,17 @@ class Design:
 
     inputs (n, k); centred targets theta~ (n, D); their mean (D,); ``features`` (n, F), the
     per-sample products [vec(x x^T) | vec(x y^T) | packed(y y^T)] with y = [theta~, 1] (n, D+1).
+    With ``steps_share`` = a > 0 the theta-theta block of packed(y y^T) is (1 - a) theta~
+    theta~^T + a s s^T for the exploration steps s (n, D) (``steps``), so that ``solve_moments``
+    returns (1 - a) S + a sum_i p_i s_i s_i^T from the same GEMM.
     """
 
     inputs: Array
     centred: Array
     mean: Array
     features: Array
+    steps: Array | None = None
+    steps_share: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -68,8 +73,11 @@ class LinearGaussianFit:
     recomputed: np.ndarray
 
 
-def prepare_design(inputs: Array, targets: Array) -> Design:
-    """The query-independent part of the fit: inputs (n, k), targets (n, D) -> Design."""
+def prepare_design(
+    inputs: Array, targets: Array, steps: Array | None = None, steps_share: float = 0.0
+) -> Design:
+    """The query-independent part of the fit: inputs (n, k), targets (n, D) -> Design; with
+    ``steps_share`` = a in (0, 1] the theta-theta second moments blend in the steps (n, D)."""
     inputs = np.asarray(inputs, dtype=np.float64)
     targets = np.asarray(targets, dtype=np.float64)
     if inputs.ndim != 2 or targets.ndim != 2 or inputs.shape[0] != targets.shape[0]:
@@ -79,6 +87,14 @@ def prepare_design(inputs: Array, targets: Array) -> Design:
         )
     if not (np.all(np.isfinite(inputs)) and np.all(np.isfinite(targets))):
         raise ValueError("regression: inputs and targets must be finite")
+    share = float(steps_share)
+    if not 0.0 <= share <= 1.0:
+        raise ValueError(f"regression: steps_share must lie in [0, 1], got {steps_share}")
+    if share > 0.0:
+        steps = np.asarray(steps, dtype=np.float64)
+        if steps.shape != targets.shape or not np.all(np.isfinite(steps)):
+            raise ValueError(f"regression: steps must be finite with the targets' shape "
+                             f"{targets.shape}, got {steps.shape}")
     n, k = inputs.shape
     mean = targets.mean(axis=0)
     centred = targets - mean
@@ -91,8 +107,17 @@ def prepare_design(inputs: Array, targets: Array) -> Design:
         np.multiply(inputs[:, a:a + 1], inputs, out=features[:, a * k:(a + 1) * k])
         start = k * k + a * width
         np.multiply(inputs[:, a:a + 1], augmented, out=features[:, start:start + width])
-    packed_products(augmented, out=features[:, k * k + k * width:])
-    return Design(inputs, centred, mean, features)
+    second = features[:, k * k + k * width:]
+    packed_products(augmented, out=second)
+    if share == 0.0:
+        return Design(inputs, centred, mean, features)
+    # theta~ theta~^T -> (1 - a) theta~ theta~^T + a s s^T; the entries with the constant (the
+    # padded zeros) stay as they are, bit for bit
+    padded = np.zeros_like(augmented)
+    padded[:, :-1] = steps
+    thetas_only = packed_products(np.r_[np.ones(width - 1), 0.0][None])  # 1 on theta-theta
+    second += share * (packed_products(padded) - second * thetas_only)
+    return Design(inputs, centred, mean, features, steps, share)
 
 
 def weighted_moments(
@@ -144,12 +169,17 @@ def _solve(matrices: Array, rhs: Array) -> Array:
 
 
 def _exact_covariance(design: Design, weights: Array, beta_aug: Array) -> Array:
-    """S for one query from its residuals r = y - beta^T x (n, D+1) folded back to theta: (D, D)."""
+    """S for one query from its residuals r = y - beta^T x (n, D+1) folded back to theta: (D, D)
+    (blended with the steps' second moment as in the design)."""
     d = design.centred.shape[1]
     residuals = design.centred - design.inputs @ beta_aug[:, :d]
     residuals += (1.0 - design.inputs @ beta_aug[:, d])[:, None] * design.mean
     p = weights / weights.sum()
-    return (p[:, None] * residuals).T @ residuals
+    exact = (p[:, None] * residuals).T @ residuals
+    if design.steps_share == 0.0:
+        return exact
+    steps = design.steps
+    return (1.0 - design.steps_share) * exact + design.steps_share * (p[:, None] * steps).T @ steps
 
 
 def _fails_psd_check(covariance: Array, tolerance: float) -> np.ndarray:
@@ -208,16 +238,27 @@ def solve_moments(
     beta_aug = _augmented_beta(moments, ridge, penalise)  # (Q, k, D+1): [beta~ | m]
     b_t = np.swapaxes(beta_aug, 1, 2)
     cross_term = b_t @ moments.cross
-    s_aug = moments.second - cross_term - np.swapaxes(cross_term, 1, 2)
-    s_aug += b_t @ moments.gram @ beta_aug
     mean = design.mean
-    tilt = s_aug[:, :d, d]  # E_p[r~ s]: zero when the inputs absorb the mean
-    covariance = (
-        s_aug[:, :d, :d]
-        + tilt[:, :, None] * mean[None, None, :]
-        + mean[None, :, None] * tilt[:, None, :]
-        + s_aug[:, d, d][:, None, None] * np.outer(mean, mean)
-    )
+    share = design.steps_share
+    if share == 0.0:
+        s_aug = moments.second - cross_term - np.swapaxes(cross_term, 1, 2)
+        s_aug += b_t @ moments.gram @ beta_aug
+        tilt = s_aug[:, :d, d]  # E_p[r~ s]: zero when the inputs absorb the mean
+        covariance = (
+            s_aug[:, :d, :d]
+            + tilt[:, :, None] * mean[None, None, :]
+            + mean[None, :, None] * tilt[:, None, :]
+            + s_aug[:, d, d][:, None, None] * np.outer(mean, mean)
+        )
+    else:  # the blended block is M_a = (1 - a) E[theta~ theta~^T] + a E[s s^T]: scale the rest
+        rest = b_t @ moments.gram @ beta_aug - cross_term - np.swapaxes(cross_term, 1, 2)
+        tilt = moments.second[:, :d, d] + rest[:, :d, d]
+        covariance = moments.second[:, :d, :d] + (1.0 - share) * (
+            rest[:, :d, :d]
+            + tilt[:, :, None] * mean[None, None, :]
+            + mean[None, :, None] * tilt[:, None, :]
+            + (moments.second[:, d, d] + rest[:, d, d])[:, None, None] * np.outer(mean, mean)
+        )
     covariance = 0.5 * (covariance + np.swapaxes(covariance, 1, 2))
     recomputed = _fails_psd_check(covariance, psd_tolerance)
     for j in np.flatnonzero(recomputed):  # rare: only rows that failed the PSD check

@@ -50,6 +50,12 @@ HOLE_DEFAULTS: dict[str, Any] = {"local_features": "squares", "epsilon": 1.0,
 #: 0, box units) and 0.65x along its position and depth, so that ESS_q stays that of the
 #: isotropic kernel (docs/ablations.md#sec-25).
 HOLE_BANDWIDTH_SCALES: tuple[float, ...] = (3.0, 0.65, 0.65)
+#: On ``hole`` only, a quarter of CECER's sample covariance comes from the exploration steps
+#: (``LocalFitConfig.steps_share``): 5 trials x 500 iterations, held-out success 0.162 against
+#: 0.094 (more in every trial), held-out distance 0.0098 against 0.0109 m, held-out collisions
+#: 1.0 % as before; shares 0.5 and 0.75 succeed more (0.172, 0.192) but 1.2 % and 1.4 % of their
+#: held-out means collide (docs/ablations.md#sec-47).
+HOLE_STEPS_SHARE = 0.25
 
 
 @dataclass(frozen=True)
@@ -123,7 +129,7 @@ class HybridLearner(LocallyWeightedLearner):
     #: with every seed), held-out 497.6-500.0 against 497.9-499.9.
     task_defaults: ClassVar[dict[str, dict[str, Any]]] = {
         "hole": {**HOLE_DEFAULTS, "bandwidth_scales": HOLE_BANDWIDTH_SCALES,
-                 "local_features": "quadratic"},
+                 "local_features": "quadratic", "steps_share": HOLE_STEPS_SHARE},
         "hole_toolbox": HOLE_DEFAULTS,
         "cartpole": {"gamma_per_dim": 0.04},
     }
