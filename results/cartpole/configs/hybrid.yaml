@@ -79,6 +79,9 @@ learner_options:
   entropy_uniform_share: 0.0
   cecer_max_expansion: 0.0
   moment_weight_floor: 1.0e-30
+  covariance_source: residuals
+  steps_share: 0.0
+  mean_correction_width: 0.0
   fit_threads: 1
   bandwidth: 0.15
   adapt_bandwidth: true

@@ -59,6 +59,9 @@ learner_options:
   entropy_uniform_share: 0.0
   cecer_max_expansion: 0.0
   moment_weight_floor: 1.0e-30
+  covariance_source: residuals
+  steps_share: 0.0
+  mean_correction_width: 0.0
   fit_threads: 1
   epsilon: 1.0
   epsilon_final: 0.15

@@ -97,6 +97,8 @@ hydra:
     loggers:
       logging_example:
         level: DEBUG
+      alembic:
+        level: WARNING
     disable_existing_loggers: false
   job_logging:
     version: 1
@@ -230,6 +232,9 @@ learner:
   entropy_uniform_share: 0.0
   cecer_max_expansion: 0.0
   moment_weight_floor: 1.0e-30
+  covariance_source: residuals
+  steps_share: 0.25
+  mean_correction_width: 0.0
   fit_threads: 1
   bandwidth: 0.15
   adapt_bandwidth: true
