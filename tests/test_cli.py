@@ -54,11 +54,6 @@ def test_the_python_paper_schedule_is_the_command_line_s(task: str) -> None:
         Schedule.paper("pole")
 
 
-def toolbox_share() -> float:
-    return compose_run_config(["learner=hybrid", "task=hole_toolbox"]).learner_options[
-        "steps_share"]
-
-
 def test_a_learner_s_task_defaults_apply_under_the_user_s_options() -> None:
     from npss.learners.hybrid import HybridLearner
 
@@ -69,10 +64,11 @@ def test_a_learner_s_task_defaults_apply_under_the_user_s_options() -> None:
                                                    "steps_share": 0.25}
     hole = compose_run_config(["learner=hybrid", "task=hole"]).learner_options
     assert (hole["local_features"], hole["epsilon_final"]) == ("quadratic", 0.15)
-    assert hole["steps_share"] == 0.25 and toolbox_share() == 0.0
+    assert hole["steps_share"] == 0.25
     assert hole["bandwidth_scales"] == [3.0, 0.65, 0.65]
     toolbox = compose_run_config(["learner=hybrid", "task=hole_toolbox"]).learner_options
     assert toolbox["bandwidth_scales"] is None and toolbox["local_features"] == "squares"
+    assert toolbox["steps_share"] == 0.0
     cartpole = compose_run_config(["learner=hybrid", "task=cartpole"]).learner_options
     assert (cartpole["local_features"], cartpole["epsilon_final"]) == ("linear", 0.0)
     assert (cartpole["gamma_per_dim"], hole["gamma_per_dim"]) == (0.04, 0.02)

@@ -16,8 +16,8 @@ Three options change the published fit (``LocalFitConfig``; docs/algorithms.md#s
 ``covariance_source`` = "steps" takes S from the exploration steps, S = sum_i p_i s_i s_i^T with
 s_i = theta_i - mu_i and mu_i the proposal mean that drew theta_i (``Samples.means``), instead of
 the residuals r_i, and ``steps_share`` = a blends the two, S = (1 - a) S_residuals + a S_steps;
-``mean_correction_width`` = w in (0, 1) adds to mu(c*) the weighted mean
-residual of a window w times as wide, sum_i p'_i r_i with p' = P q^(1 / w^2 - 1) normalised.
+``mean_correction_width`` = w in (0, 1) adds to mu(c*) the weighted mean residual of a window w
+times as wide, sum_i p'_i r_i with p' = P q^(1 / w^2 - 1) normalised.
 
 ``local_features`` = "squares" appends the squares (c^_i - c-bar)^2 of each coordinate to x_i,
 "quadratic" also the products of every pair of coordinates (the full quadratic in c^).
