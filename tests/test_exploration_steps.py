@@ -57,7 +57,7 @@ def test_steps_covariance_is_the_weighted_second_moment_of_the_steps() -> None:
     stored covariances CECER keeps S itself (lambda = 1), so Sigma* is S."""
     s = samples(old_scale=1e-8)
     config = LocalFitConfig(covariance_source="steps", gamma_per_dim=0.0)
-    memory = prepare_memory(s, TASK.context_low, TASK.context_high, steps=True)
+    memory = prepare_memory(s, TASK.context_low, TASK.context_high, steps_share=1.0)
     queries = np.random.default_rng(2).uniform(0.2, 0.8, (5, 2))
     p, q = weights_and_locality(memory, queries)
     policies = fit_local(memory, p, q, queries, config)
@@ -80,8 +80,8 @@ def test_steps_share_blends_the_two_sample_covariances(share: float) -> None:
     fit = {}
     for name, options in (("residuals", {}), ("steps", {"covariance_source": "steps"}),
                           ("blend", {"steps_share": share})):
-        memory = prepare_memory(s, TASK.context_low, TASK.context_high, steps=name == "steps",
-                                steps_share=options.get("steps_share", 0.0))
+        memory = prepare_memory(s, TASK.context_low, TASK.context_high,
+                                steps_share=LocalFitConfig(**options).design_steps_share)
         p, q = weights_and_locality(memory, queries)
         config = LocalFitConfig(gamma_per_dim=0.0, **options)
         fit[name] = fit_local(memory, p, q, queries, config)

@@ -51,14 +51,7 @@ from npss.fitting.regression import (
     solve_moments,
     weighted_moments,
 )
-from npss.numerics import (
-    blas_threads,
-    jittered_cholesky,
-    kept_pool,
-    pack,
-    packed_products,
-    unpack,
-)
+from npss.numerics import blas_threads, jittered_cholesky, kept_pool, pack, unpack
 from npss.preprocessing import linear_features, standardise_returns
 from npss.samples import Array, Samples
 from npss.weighting.locality import Locality, adaptive_locality, locality_coordinates
@@ -229,6 +222,12 @@ class LocalFitConfig:
     measured on this 2-core machine, 2 threads made the memory learner's ask ~10 % faster when
     the machine was idle but ~40 % slower while one other process ran (e.g. parallel trials)."""
 
+    @property
+    def design_steps_share(self) -> float:
+        """The share of S that the design takes from the steps (``prepare_memory``): 1 for
+        ``covariance_source`` = "steps", else ``steps_share``."""
+        return 1.0 if self.covariance_source == "steps" else float(self.steps_share)
+
     def __post_init__(self) -> None:
         check_gamma_per_dim(self.gamma_per_dim)
         for key in ("ridge_scale", "jitter_scale", "psd_tolerance", "moment_weight_floor"):
@@ -290,9 +289,7 @@ class MemoryArrays:
     and whether they were degenerate, the regression design on x = [1, c^ - c-bar], the stored
     covariances packed (n, D (D + 1) / 2), the size of the newest generation (the last
     ``newest`` rows), the stored covariances' log determinants (n,) (None unless the
-    entropy target needs them; NaN on rows the entropy reference does not read), and the
-    exploration steps' outer products s_i s_i^T packed (n, D (D + 1) / 2) (None unless
-    ``covariance_source`` = "steps")."""
+    entropy target needs them; NaN on rows the entropy reference does not read)."""
 
     contexts: Array
     centre: Array
@@ -304,7 +301,6 @@ class MemoryArrays:
     newest: int = 0
     log_dets: Array | None = None
     local_features: str = "linear"
-    packed_steps: Array | None = None
 
 
 @dataclass(frozen=True)
@@ -328,8 +324,7 @@ class LocalPolicies:
 def prepare_memory(
     samples: Samples, low: Array, high: Array, newest: int | None = None,
     log_dets: str | None = None, return_transform: str = "none", local_features: str = "linear",
-    bandwidth_scales: tuple[float, ...] | None = None, steps: bool = False,
-    steps_share: float = 0.0,
+    bandwidth_scales: tuple[float, ...] | None = None, steps_share: float = 0.0,
 ) -> MemoryArrays:
     """The query-independent precomputation over the memory (cheap, done once per ``tell``):
     ``newest`` rows form the newest generation (None: all), ``log_dets`` also computes log det
@@ -338,13 +333,12 @@ def prepare_memory(
     applied to the returns before they are standardised
     (``npss.preprocessing.transform_returns``); ``local_features`` selects the regression inputs
     (``LocalFitConfig.local_features``); the contexts are in the locality's coordinates
-    (``npss.weighting.locality.locality_coordinates`` with ``bandwidth_scales``); ``steps`` also
-    packs the outer products of the exploration steps theta_i - mu_i (``Samples.means``), and
-    ``steps_share`` blends them into the design's second moments
-    (``LocalFitConfig.steps_share``)."""
+    (``npss.weighting.locality.locality_coordinates`` with ``bandwidth_scales``); ``steps_share``
+    blends the exploration steps theta_i - mu_i (``Samples.means``) into the design's second
+    moments (``LocalFitConfig.design_steps_share``)."""
     n = len(samples)
     share = float(steps_share)
-    if (steps or share > 0.0) and samples.means is None:
+    if share > 0.0 and samples.means is None:
         raise ValueError("learner.covariance_source=steps (or learner.steps_share > 0) needs "
                          "the proposal means of the memory's samples (Samples.means), which "
                          "these samples lack")
@@ -372,7 +366,6 @@ def prepare_memory(
         newest=newest,
         log_dets=dets,
         local_features=local_features,
-        packed_steps=packed_products(samples.thetas - samples.means) if steps else None,
     )
 
 
@@ -507,9 +500,7 @@ def fit_local_means(
     with blas_threads(config.fit_threads):
         design = memory.design
         offsets = regression_features(queries - memory.centre, memory.local_features)
-        second = config.covariance_source == "residuals"
-        moments = weighted_moments(design, weights, second=second,
-                                   column_floor=config.moment_weight_floor)
+        moments = weighted_moments(design, weights, column_floor=config.moment_weight_floor)
         ridge = slope_ridge(moments.gram, offsets, config.ridge_scale)
         beta = solve_mean(design, moments, ridge, np.arange(design.inputs.shape[1]) > 0)
         return _corrected(_local_mean(offsets, beta), design, weights, q, beta, config)
@@ -522,12 +513,6 @@ def mean_correction(design: Design, weights: Array, q: Array, beta: Array, width
     narrow = _row_normalised(weights * q ** (1.0 / width**2 - 1.0))
     fitted = np.einsum("mk,mkd->md", narrow @ design.inputs, beta)
     return narrow @ design.centred + design.mean - fitted
-
-
-def step_covariance(memory: MemoryArrays, weights: Array) -> Array:
-    """S_steps = sum_i p_i s_i s_i^T (m, D, D) for fit weights (m, n), p normalised per row, s_i
-    = theta_i - mu_i the exploration steps (one GEMM over their packed outer products)."""
-    return unpack(_row_normalised(weights) @ memory.packed_steps, memory.design.centred.shape[1])
 
 
 def _row_normalised(weights: Array) -> Array:
@@ -552,23 +537,18 @@ def _fit_local(
     memory: MemoryArrays, weights: Array, q: Array, queries: Array, config: LocalFitConfig
 ) -> LocalPolicies:
     design = memory.design
-    if design.steps_share != float(config.steps_share):
+    if design.steps_share != config.design_steps_share:
         raise ValueError(f"the memory's design blends steps_share={design.steps_share}, the "
-                         f"fit asks for {config.steps_share} (prepare_memory(steps_share=...))")
+                         f"fit asks for {config.design_steps_share} "
+                         "(prepare_memory(steps_share=...))")
     offsets = regression_features(queries - memory.centre, memory.local_features)
     penalise = np.arange(design.inputs.shape[1]) > 0
-    steps = config.covariance_source == "steps"  # S from the steps: no second moments of theta
-    moments = weighted_moments(design, weights, second=not steps,
-                               column_floor=config.moment_weight_floor)
+    moments = weighted_moments(design, weights, column_floor=config.moment_weight_floor)
     ridge = slope_ridge(moments.gram, offsets, config.ridge_scale)
     dim = design.centred.shape[1]
-    if steps:
-        beta = solve_mean(design, moments, ridge, penalise)
-        sample_cov = step_covariance(memory, weights)
-        recomputed = np.zeros(offsets.shape[0], dtype=bool)
-    else:  # the residuals' S, with the steps blended in by the design (``steps_share``)
-        fit = solve_moments(design, moments, weights, ridge, penalise, config.psd_tolerance)
-        beta, sample_cov, recomputed = fit.beta, fit.covariance, fit.recomputed
+    # S from the residuals, with the steps blended in by the design (all of it for "steps")
+    fit = solve_moments(design, moments, weights, ridge, penalise, config.psd_tolerance)
+    beta, sample_cov, recomputed = fit.beta, fit.covariance, fit.recomputed
     mean = _corrected(_local_mean(offsets, beta), design, weights, q, beta, config)
     rows, reference = reference_weights(q, memory.newest, config.entropy_reference)
     old_cov = unpack(reference @ memory.packed_covariances[rows], dim)
@@ -722,6 +702,5 @@ def prepare_for_fit(
                             return_transform=getattr(config, "return_transform", "none"),
                             local_features=config.local_features,
                             bandwidth_scales=config.bandwidth_scales,
-                            steps=config.covariance_source == "steps",
-                            steps_share=config.steps_share)
+                            steps_share=config.design_steps_share)
     return memory, {"generation_size": float(memory.newest)}
