@@ -234,6 +234,40 @@ def test_query_threads_give_the_numbers_of_one_thread(name: str) -> None:
             assert three.diagnostics[key] == value, key
 
 
+def test_the_hybrid_prepares_its_memory_beside_its_global_dual(monkeypatch) -> None:
+    """With query threads, the hybrid's ``tell`` prepares the memory's arrays on the chunk pool's
+    thread while the calling thread solves the global dual (with one, on the calling thread),
+    and an error of the dual reaches the caller only after the preparation has finished."""
+    import threading
+
+    import npss.learners.local as local
+    from npss.learners.hybrid import HybridLearner
+
+    task = npss.make_task("quadratic", param_dim=4, context_dim=2)
+    samples = memory_samples(task, 300, seed=1)
+    where, prepare = {}, local.prepare_for_fit
+
+    def recorded(*args, **kwargs):
+        where["prepare"] = threading.current_thread().name
+        time.sleep(0.05)  # still running when the dual below fails
+        where["finished"] = True
+        return prepare(*args, **kwargs)
+
+    monkeypatch.setattr(local, "prepare_for_fit", recorded)
+    for threads, on_pool in ((1, False), (2, True)):
+        make("hybrid", task, query_threads=threads).tell(samples)
+        assert where.pop("prepare").startswith("npss-chunk") is on_pool
+    where.clear()
+
+    def broken(self, samples, timer):
+        raise RuntimeError("no dual today")
+
+    monkeypatch.setattr(HybridLearner, "_weigh_globally", broken)
+    with pytest.raises(RuntimeError, match="no dual today"):
+        make("hybrid", task, query_threads=2).tell(samples)
+    assert where.get("finished")
+
+
 def weighted_ridge_mean(features: np.ndarray, thetas: np.ndarray, weights: np.ndarray,
                         query: np.ndarray, ridge_scale: float) -> np.ndarray:
     """One query's local mean written out: weighted least squares of theta on [1, x] with the

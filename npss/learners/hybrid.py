@@ -139,6 +139,7 @@ class HybridLearner(LocallyWeightedLearner):
     )
     # Alg. 3 weights globally in tell; the locality and u = q d belong to the fit here.
     weighting_phase: ClassVar[str] = "t_fitting"
+    global_step: ClassVar[bool] = True
 
     def __init__(self, task: Any, config: HybridConfig | None = None) -> None:
         super().__init__(task, config)

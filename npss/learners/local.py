@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 from abc import abstractmethod
+from concurrent.futures import wait
 from typing import Any, ClassVar
 
 import numpy as np
@@ -33,7 +34,7 @@ from npss.fitting.local_fit import (
     prepare_for_fit,
 )
 from npss.learners.base import Learner, Timer
-from npss.numerics import available_threads, blas_threads
+from npss.numerics import available_threads, blas_threads, kept_pool
 from npss.samples import Array, Samples
 from npss.weighting.locality import Locality, locality_coordinates
 
@@ -45,6 +46,9 @@ class LocallyWeightedLearner(Learner):
 
     #: The timer phase of the per-query fit weights: "t_weighting" or "t_fitting".
     weighting_phase: ClassVar[str]
+    #: Whether ``_weigh_globally`` solves a dual (the hybrid's), beside which ``tell`` then
+    #: prepares the memory's arrays on a second query thread.
+    global_step: ClassVar[bool] = False
 
     def __init__(self, task: Any, config: Any = None) -> None:
         super().__init__(task, config)
@@ -65,9 +69,22 @@ class LocallyWeightedLearner(Learner):
         return available_threads() if single else 1
 
     def _tell(self, samples: Samples, timer: Timer) -> dict[str, float]:
-        self.memory, diagnostics = prepare_for_fit(
-            samples, self.task.context_low, self.task.context_high, self.generations, self.config)
-        return {**self._weigh_globally(samples, timer), **diagnostics}
+        def prepare() -> tuple[MemoryArrays, dict[str, float]]:
+            return prepare_for_fit(samples, self.task.context_low, self.task.context_high,
+                                   self.generations, self.config)
+
+        if not (self.global_step and int(self.config.query_threads) > 1):
+            self.memory, diagnostics = prepare()
+            return {**self._weigh_globally(samples, timer), **diagnostics}
+        # The memory's arrays on a second thread beside the global dual: the same numbers (the
+        # two share no state); docs/algorithms.md#sec-8.2 "The hybrid's memory arrays".
+        future = kept_pool("npss-chunk", 1).submit(prepare)
+        try:
+            weighed = self._weigh_globally(samples, timer)
+        finally:
+            wait([future])  # nothing outlives the tell, whatever happened to the dual
+        self.memory, diagnostics = future.result()
+        return {**weighed, **diagnostics}
 
     def _weigh_globally(self, samples: Samples, timer: Timer) -> dict[str, float]:
         """The once-per-iteration step of ``tell``: the hybrid's global dual; the memory-based
