@@ -424,6 +424,67 @@ def test_a_format_2_checkpoint_without_proposal_means_resumes_identically(
     assert_tiny_same_run(out, reference)
 
 
+def test_symmetric_covariances_are_stored_packed_and_read_back_bit_for_bit(
+    tmp_path: Path,
+) -> None:
+    """Format 4 stores exactly symmetric covariances as their upper triangles (half the bytes)
+    and restores them bit for bit; covariances that are not exactly symmetric stay whole."""
+    import zipfile
+
+    import npss.experiment.checkpoint as ck
+
+    config = tiny_config(trials=1)
+    out = run(config, tmp_path / "run")
+    path = out / "checkpoints" / "trial_000.npz"
+    with zipfile.ZipFile(path) as archive:
+        assert "covariances_packed.npy" in archive.namelist()
+        assert "covariances.npy" not in archive.namelist()
+    state = ck.read_checkpoint(path, 0, config)
+    covariances = state["memory"]["covariances"]
+    assert covariances.flags.c_contiguous
+    np.testing.assert_array_equal(covariances, np.swapaxes(covariances, 1, 2))
+    whole = path.stat().st_size
+    tilted = covariances.copy()
+    tilted[0, 0, 1] = np.nextafter(tilted[0, 0, 1], np.inf)  # one entry off by one ulp
+    ck.save_checkpoint(out, 0, {**state, "memory": {**state["memory"], "covariances": tilted}})
+    with zipfile.ZipFile(path) as archive:
+        assert "covariances.npy" in archive.namelist()
+    assert path.stat().st_size > whole
+    np.testing.assert_array_equal(ck.read_checkpoint(path, 0, config)["memory"]["covariances"],
+                                  tilted)
+    ck.save_checkpoint(out, 0, state)
+    np.testing.assert_array_equal(ck.read_checkpoint(path, 0, config)["memory"]["covariances"],
+                                  covariances)
+
+
+@pytest.mark.parametrize("damage", ["both", "shape", "old_format"])
+def test_a_packed_covariance_member_that_cannot_be_is_refused(
+    tmp_path: Path, damage: str
+) -> None:
+    """Exactly one covariance member, the packed one with the shape (n, D (D + 1) / 2), and only
+    from format 4 on; each with a valid checksum, so validation alone refuses it."""
+    import npss.experiment.checkpoint as ck
+
+    config = tiny_config(trials=1)
+    out = run(config, tmp_path / "run")
+    path = out / "checkpoints" / "trial_000.npz"
+    with np.load(path, allow_pickle=False) as archive:
+        arrays = {k: archive[k] for k in archive.files if k != "meta"}
+        meta = json.loads(archive["meta"].tobytes())
+    covariances = ck.read_checkpoint(path, 0, config)["memory"]["covariances"]
+    if damage == "both":
+        arrays["covariances"] = covariances
+    elif damage == "shape":
+        arrays[ck.PACKED] = arrays[ck.PACKED][:, :-1]
+    else:
+        meta["format"] = 3
+    meta["checksum"] = ck._checksum(meta, arrays)
+    with open(path, "wb") as f:
+        np.savez(f, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays)
+    with pytest.raises(ck.CheckpointError, match="covariances"):
+        ck.read_checkpoint(path, 0, config)
+
+
 def test_both_checkpoints_damaged_exit_2_and_the_folder_is_unchanged(
     tmp_path: Path, tiny_reference: Path
 ) -> None:
@@ -517,7 +578,7 @@ def test_a_checkpoint_with_a_valid_checksum_but_impossible_content_is_refused(
         import npss.experiment.checkpoint as ck
 
         with np.load(path, allow_pickle=False) as archive:
-            arrays = {k: archive[k] for k in ck.ARRAYS}
+            arrays = {k: archive[k] for k in archive.files if k != "meta"}
             meta = json.loads(archive["meta"].tobytes())
         arrays["returns"] = arrays["returns"].astype(np.float32)
         meta["checksum"] = ck._checksum(meta, arrays)

@@ -1,8 +1,10 @@
 """Per-trial checkpoints: everything a trial needs to continue bit-identically, as data only.
 
 A checkpoint ``checkpoints/trial_NNN.npz`` is a NumPy ``.npz`` archive read with
-``allow_pickle=False``. It holds the sample memory (``contexts``, ``thetas``, ``covariances``,
-``returns``: float64 arrays) and ``meta``, the UTF-8 bytes of a JSON object with the format
+``allow_pickle=False``. It holds the sample memory (``contexts``, ``thetas``, the covariances,
+``returns``: float64 arrays; the covariances as their upper triangles, ``covariances_packed``,
+when every one is exactly symmetric, as they are unless a proposal's eigenvalues had to be
+clipped, else whole, ``covariances``) and ``meta``, the UTF-8 bytes of a JSON object with the format
 version, the npss version, the trial, the iteration, the running statistics, the learner's
 warm-start state (plain numbers and lists), the bit-generator states of the random streams (plain
 dicts of ints), the SHA-256 of the run's ``config.yaml`` and a SHA-256 checksum over all of it
@@ -31,15 +33,21 @@ import numpy as np
 from npss import __version__
 from npss.experiment.config import RunConfig
 from npss.experiment.trial import STREAMS
+from npss.numerics import pack, unpack
 from npss.registry import make_learner, make_task
 
 CHECKPOINT_DIR = "checkpoints"
-#: Format 3 adds the memory's proposal means (``Samples.means``) as an optional member; format 2
-#: checkpoints (without them) are still read.
-FORMAT_VERSION = 3
-READABLE_FORMATS = (2, 3)
+#: Format 3 adds the memory's proposal means (``Samples.means``) as an optional member; format 4
+#: stores exactly symmetric covariances packed (half the bytes: 11 MB instead of 22 MB for the
+#: hole task's 3000 samples). Formats 2 and 3 are still read.
+FORMAT_VERSION = 4
+READABLE_FORMATS = (2, 3, 4)
 ARRAYS = ("contexts", "thetas", "covariances", "returns")
 OPTIONAL_ARRAYS = ("means",)
+#: The member of the covariances in their packed form (format 4; instead of ``covariances``).
+PACKED = "covariances_packed"
+#: Every member that may hold an array, in the order of the checksum.
+MEMBER_ORDER = ("contexts", "thetas", "covariances", PACKED, "returns", "means")
 STATS_INT = ("rollouts",)
 STATS_FLOAT = ("best_mean_return", "final_eval_return", "final_mean_return", "wall_time")
 META_KEYS = frozenset({"format", "npss", "trial", "iteration", "config_sha256", "stats",
@@ -102,11 +110,24 @@ def _checksum(meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> str:
     h = hashlib.sha256()
     body = {k: v for k, v in meta.items() if k != "checksum"}
     h.update(json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False).encode())
-    for name in (*ARRAYS, *(k for k in OPTIONAL_ARRAYS if k in arrays)):
-        a = arrays[name]
+    for name in (k for k in MEMBER_ORDER if k in arrays):
+        a = np.ascontiguousarray(arrays[name])
         h.update(f"\0{name}\0{a.dtype.str}\0{list(a.shape)}\0".encode())
-        h.update(np.ascontiguousarray(a).tobytes())
+        h.update(a)  # its bytes, without the copy of tobytes
     return "sha256:" + h.hexdigest()
+
+
+def _stored_covariances(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``arrays`` with exactly symmetric covariances (n, D, D) replaced by their packed upper
+    triangles (n, D (D + 1) / 2), from which ``unpack`` restores them bit for bit; covariances
+    that are not exactly symmetric (a proposal whose eigenvalues were clipped) stay whole."""
+    covariances = arrays["covariances"]
+    if FORMAT_VERSION < 4 or covariances.ndim != 3 or covariances.shape[1] != covariances.shape[2]:
+        return arrays
+    packed = pack(covariances)
+    if not np.array_equal(unpack(packed, covariances.shape[1]), covariances):
+        return arrays  # the round trip the reader does, checked (6 ms at n = 3000, D = 30)
+    return {**{k: v for k, v in arrays.items() if k != "covariances"}, PACKED: packed}
 
 
 def save_checkpoint(
@@ -116,8 +137,9 @@ def save_checkpoint(
     becomes the previous generation."""
     path = checkpoint_path(out_dir, trial)
     path.parent.mkdir(parents=True, exist_ok=True)
-    arrays = {k: np.ascontiguousarray(state["memory"][k], dtype=np.float64)
-              for k in (*ARRAYS, *OPTIONAL_ARRAYS) if state["memory"].get(k) is not None}
+    arrays = _stored_covariances({
+        k: np.ascontiguousarray(state["memory"][k], dtype=np.float64)
+        for k in (*ARRAYS, *OPTIONAL_ARRAYS) if state["memory"].get(k) is not None})
     stats = state["stats"]
     meta: dict[str, Any] = {
         "format": FORMAT_VERSION, "npss": __version__, "trial": int(state["trial"]),
@@ -207,13 +229,15 @@ def read_checkpoint(
         data = path.read_bytes()
     except OSError as error:
         raise bad(f"cannot be read ({error.strerror or error})") from None
-    members = {name + ".npy" for name in ("meta", *ARRAYS)}
+    members = {name + ".npy" for name in ("meta", *ARRAYS) if name != "covariances"}
     optional = {name + ".npy" for name in OPTIONAL_ARRAYS}
+    covariances = {"covariances.npy", PACKED + ".npy"}
     try:
         with zipfile.ZipFile(io.BytesIO(data)) as archive:
             infos = archive.infolist()
         names = {info.filename for info in infos}
-        if not members <= names <= members | optional:
+        if not (members <= names <= members | optional | covariances
+                and len(names & covariances) == 1):
             raise bad(f"not an npss checkpoint (members {sorted(names)})")
         if any(info.file_size > limit for info in infos):
             raise bad("a member is larger than any checkpoint of this run")
@@ -233,6 +257,8 @@ def read_checkpoint(
                   "the npss that wrote it, or start it afresh in a new folder")
     if set(meta) != META_KEYS:
         raise bad(f"unexpected fields {sorted(set(meta) ^ META_KEYS)}")
+    if PACKED in arrays and meta["format"] < 4:
+        raise bad(f"{PACKED} in a checkpoint of format {meta['format']} (from format 4 on)")
     for name, a in arrays.items():
         if a.dtype != np.float64:
             raise bad(f"{name} has dtype {a.dtype}, expected float64")
@@ -308,6 +334,12 @@ def _validated(
     # -- sample memory
     d, dc = task.param_dim, task.context_dim
     n = arrays["returns"].shape[0] if arrays["returns"].ndim == 1 else -1
+    if PACKED in arrays:
+        packed = arrays.pop(PACKED)
+        size = d * (d + 1) // 2
+        if packed.shape != (n, size):
+            raise bad(f"{PACKED} has shape {packed.shape}, expected {(n, size)}")
+        arrays["covariances"] = unpack(packed, d)
     expected = {"contexts": (n, dc), "thetas": (n, d), "covariances": (n, d, d),
                 "returns": (n,)}
     if "means" in arrays:
