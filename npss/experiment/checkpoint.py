@@ -4,8 +4,8 @@ A checkpoint ``checkpoints/trial_NNN.npz`` is a NumPy ``.npz`` archive read with
 ``allow_pickle=False``. It holds the sample memory (``contexts``, ``thetas``, the covariances,
 ``returns``: float64 arrays; the covariances as their upper triangles, ``covariances_packed``,
 when every one is exactly symmetric, as they are unless a proposal's eigenvalues had to be
-clipped, else whole, ``covariances``) and ``meta``, the UTF-8 bytes of a JSON object with the format
-version, the npss version, the trial, the iteration, the running statistics, the learner's
+clipped, else whole, ``covariances``) and ``meta``, the UTF-8 bytes of a JSON object with the
+format version, the npss version, the trial, the iteration, the running statistics, the learner's
 warm-start state (plain numbers and lists), the bit-generator states of the random streams (plain
 dicts of ints), the SHA-256 of the run's ``config.yaml`` and a SHA-256 checksum over all of it
 (docs/logs.md#sec-4). Nothing on the load path can run code.
@@ -38,8 +38,8 @@ from npss.registry import make_learner, make_task
 
 CHECKPOINT_DIR = "checkpoints"
 #: Format 3 adds the memory's proposal means (``Samples.means``) as an optional member; format 4
-#: stores exactly symmetric covariances packed (half the bytes: 11 MB instead of 22 MB for the
-#: hole task's 3000 samples). Formats 2 and 3 are still read.
+#: stores exactly symmetric covariances packed (12.7 MB instead of 23.1 MB for a checkpoint of
+#: the hole task's 3000 samples). Formats 2 and 3 are still read.
 FORMAT_VERSION = 4
 READABLE_FORMATS = (2, 3, 4)
 ARRAYS = ("contexts", "thetas", "covariances", "returns")
