@@ -226,6 +226,13 @@ def solve_mean(design: Design, moments: Moments, ridge: Array, penalise: np.ndar
     return _fold_beta(design, _augmented_beta(moments, ridge, penalise))
 
 
+def _folded(block: Array, tilt: Array, corner: Array, mean: Array) -> Array:
+    """The second moment on the uncentred targets from the augmented one's blocks (Q, D, D),
+    (Q, D) and (Q,): block + tilt mean^T + mean tilt^T + corner mean mean^T."""
+    return (block + tilt[:, :, None] * mean[None, None, :] + mean[None, :, None] * tilt[:, None, :]
+            + corner[:, None, None] * np.outer(mean, mean))
+
+
 def solve_moments(
     design: Design,
     moments: Moments,
@@ -245,22 +252,13 @@ def solve_moments(
     if share == 0.0:
         s_aug = moments.second - cross_term - np.swapaxes(cross_term, 1, 2)
         s_aug += b_t @ moments.gram @ beta_aug
-        tilt = s_aug[:, :d, d]  # E_p[r~ s]: zero when the inputs absorb the mean
-        covariance = (
-            s_aug[:, :d, :d]
-            + tilt[:, :, None] * mean[None, None, :]
-            + mean[None, :, None] * tilt[:, None, :]
-            + s_aug[:, d, d][:, None, None] * np.outer(mean, mean)
-        )
+        # s_aug[:, :d, d] = E_p[r~ s]: zero when the inputs absorb the mean
+        covariance = _folded(s_aug[:, :d, :d], s_aug[:, :d, d], s_aug[:, d, d], mean)
     else:  # the blended block is M_a = (1 - a) E[theta~ theta~^T] + a E[s s^T]: scale the rest
         rest = b_t @ moments.gram @ beta_aug - cross_term - np.swapaxes(cross_term, 1, 2)
-        tilt = moments.second[:, :d, d] + rest[:, :d, d]
-        covariance = moments.second[:, :d, :d] + (1.0 - share) * (
-            rest[:, :d, :d]
-            + tilt[:, :, None] * mean[None, None, :]
-            + mean[None, :, None] * tilt[:, None, :]
-            + (moments.second[:, d, d] + rest[:, d, d])[:, None, None] * np.outer(mean, mean)
-        )
+        covariance = moments.second[:, :d, :d] + (1.0 - share) * _folded(
+            rest[:, :d, :d], moments.second[:, :d, d] + rest[:, :d, d],
+            moments.second[:, d, d] + rest[:, d, d], mean)
     covariance = 0.5 * (covariance + np.swapaxes(covariance, 1, 2))
     recomputed = _fails_psd_check(covariance, psd_tolerance)
     for j in np.flatnonzero(recomputed):  # rare: only rows that failed the PSD check
