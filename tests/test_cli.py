@@ -58,7 +58,9 @@ def test_a_learner_s_task_defaults_apply_under_the_user_s_options() -> None:
     from npss.learners.hybrid import HybridLearner
 
     shared = {"local_features": "squares", "epsilon": 1.0, "epsilon_final": 0.15}
-    assert HybridLearner.task_defaults["hole_toolbox"] == shared
+    assert HybridLearner.task_defaults["hole_toolbox"] == {
+        **shared, "epsilon": 1.5, "epsilon_decay_iterations": 250, "gamma_per_dim": 0.04,
+        "gamma_per_dim_final": 0.02, "gamma_decay_iterations": 250, "steps_share": 0.25}
     assert HybridLearner.task_defaults["hole"] == {**shared, "bandwidth_scales": (3.0, 0.65, 0.65),
                                                    "local_features": "quadratic",
                                                    "steps_share": 0.25}
@@ -68,7 +70,9 @@ def test_a_learner_s_task_defaults_apply_under_the_user_s_options() -> None:
     assert hole["bandwidth_scales"] == [3.0, 0.65, 0.65]
     toolbox = compose_run_config(["learner=hybrid", "task=hole_toolbox"]).learner_options
     assert toolbox["bandwidth_scales"] is None and toolbox["local_features"] == "squares"
-    assert toolbox["steps_share"] == 0.0
+    assert (toolbox["steps_share"], toolbox["epsilon"], toolbox["gamma_per_dim_final"]) == (
+        0.25, 1.5, 0.02)
+    assert hole["gamma_per_dim_final"] == 0.0  # constant on hole
     cartpole = compose_run_config(["learner=hybrid", "task=cartpole"]).learner_options
     assert (cartpole["local_features"], cartpole["epsilon_final"]) == ("linear", 0.0)
     assert (cartpole["gamma_per_dim"], hole["gamma_per_dim"]) == (0.04, 0.02)

@@ -556,6 +556,58 @@ def test_memory_bound_schedule_is_validated(key: str, value: float, words: str) 
         npss.make_learner("memory", npss.make_task("quadratic"), **{key: value})
 
 
+def test_scheduled_gamma_moves_linearly_then_stays() -> None:
+    from npss.fitting.local_fit import scheduled_gamma
+
+    assert [scheduled_gamma(0.04, 0.02, 4, k) for k in (0, 1, 2, 4, 9)] == pytest.approx(
+        [0.04, 0.035, 0.03, 0.02, 0.02], rel=1e-15)
+    assert [scheduled_gamma(0.04, 0.0, 4, k) for k in (0, 3, 50)] == [0.04] * 3  # 0: constant
+    assert scheduled_gamma(0.01, 0.03, 2, 1) == pytest.approx(0.02)  # a rise works the same
+
+
+@pytest.mark.parametrize("name", ["memory", "hybrid"])
+def test_the_contraction_follows_its_schedule_and_resumes(name: str) -> None:
+    """``gamma_per_dim_final``: the asks after the k-th tell are those of a learner whose constant
+    ``gamma_per_dim`` is the schedule's value at k (bit for bit), and a learner restored from
+    ``state_dict`` continues the schedule where it stopped."""
+    from npss.fitting.local_fit import scheduled_gamma
+
+    task = npss.make_task("quadratic", param_dim=4, context_dim=2)
+    options = dict(gamma_per_dim=0.3, gamma_per_dim_final=0.1, gamma_decay_iterations=2)
+    learner = npss.make_learner(name, task, **options)
+    queries = np.array([[0.0, 0.0], [0.5, -0.5], [-0.8, 0.6]])
+    for step in range(4):
+        samples = memory_samples(task, 300, seed=10 + step)
+        before = learner.state_dict()  # the global dual's warm starts, the generation marker
+        learner.tell(samples)
+        gamma = scheduled_gamma(0.3, 0.1, 2, step)
+        assert learner._fit_config().gamma_per_dim == gamma
+        proposals = learner.ask(queries, np.random.default_rng(step))
+        constant = npss.make_learner(name, task, gamma_per_dim=gamma)
+        constant.load_state_dict(before)
+        constant.tell(samples)
+        again = constant.ask(queries, np.random.default_rng(step))
+        np.testing.assert_array_equal(proposals.means, again.means)
+        np.testing.assert_array_equal(proposals.covariances, again.covariances)
+        if step == 1:
+            restored = npss.make_learner(name, task, **options)
+            restored.load_state_dict(learner.state_dict())
+    for step in range(2, 4):
+        restored.tell(memory_samples(task, 300, seed=10 + step))
+        assert restored._fit_config().gamma_per_dim == scheduled_gamma(0.3, 0.1, 2, step)
+    assert learner.config.gamma_per_dim == 0.3  # the config itself stays the user's
+
+
+@pytest.mark.parametrize(("key", "value", "words"), [
+    ("gamma_per_dim_final", -0.1, r"lie in \[0, "), ("gamma_decay_iterations", 0, ">= 1"),
+])
+@pytest.mark.parametrize("name", ["memory", "hybrid"])
+def test_the_contraction_schedule_is_validated(name: str, key: str, value: float,
+                                               words: str) -> None:
+    with pytest.raises(ValueError, match=f"learner.{key} must .*{words}"):
+        npss.make_learner(name, npss.make_task("quadratic"), **{key: value})
+
+
 def test_query_chunks_run_again_in_a_forked_child() -> None:
     """The kept chunk pool is remade in a forked process (the parent's threads do not exist
     there): a threaded ask in the child finishes instead of waiting for them."""

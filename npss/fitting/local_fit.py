@@ -76,6 +76,15 @@ def check_gamma_per_dim(value: float) -> None:
                          f"{value}")
 
 
+def scheduled_gamma(gamma_per_dim: float, final: float, iterations: int, step: int) -> float:
+    """CECER's reduction per parameter after tell ``step`` (0 for the first): a linear move from
+    ``gamma_per_dim`` to ``final`` over ``iterations`` tells, then ``final``; ``gamma_per_dim``
+    at every step when ``final`` is 0."""
+    if final <= 0:
+        return float(gamma_per_dim)
+    return float(gamma_per_dim + (final - gamma_per_dim) * min(step / iterations, 1.0))
+
+
 @dataclass(frozen=True)
 class LocalFitConfig:
     """Local linear-Gaussian fit and CECER (docs/algorithms.md#sec-6.3 steps 3-7 and
@@ -92,6 +101,17 @@ class LocalFitConfig:
     (docs/ablations.md, section 9: 0.006 then tracks the default rule). On cart-pole (2 trials
     x 100 iterations, previous-policy rule) the final exploratory return was 496.7 (memory) and
     499.6 (hybrid) at 0.02 but 488.2 and 489.4 at 0.01."""
+    gamma_per_dim_final: float = 0.0
+    """CECER's entropy reduction per parameter after ``gamma_decay_iterations`` tells: the
+    reduction of the asks after the k-th tell (k = 0 for the first) is gamma_per_dim +
+    (gamma_per_dim_final - gamma_per_dim) min(k / gamma_decay_iterations, 1), a linear fall (or
+    rise) that then stays (``scheduled_gamma``); 0 keeps ``gamma_per_dim`` constant, as in the
+    paper. Default (not from the paper): 0; the hybrid's ``hole_toolbox`` default contracts fast
+    during the approach and slower at the end (``HybridLearner.task_defaults``,
+    docs/ablations.md, sections 48 and 49)."""
+    gamma_decay_iterations: int = 500
+    """The tells over which CECER's reduction moves from ``gamma_per_dim`` to
+    ``gamma_per_dim_final``; default 500, the length of the paper's hole schedules."""
     local_features: str = "linear"
     """Inputs x of the local regression of theta on the context: "linear", [1, c^ - c-bar] (the
     locally weighted linear Gaussian of the papers), "squares", [1, c^ - c-bar, (c^ -
@@ -209,8 +229,8 @@ class LocalFitConfig:
     estimators: the residuals keep the exploration covering the local model's misfit and the
     mean's drift, which the mean needs, and the steps narrow the spread of the hole task's tip
     (docs/ablations.md, sections 17, 46 and 47). Default (not from the paper): 0; the hybrid's
-    ``hole`` default (``HybridLearner.task_defaults``) is measured in docs/ablations.md section
-    47."""
+    ``hole`` and ``hole_toolbox`` defaults and the memory learner's ``hole_toolbox`` default
+    (0.25, ``task_defaults``) are measured in docs/ablations.md, sections 47-49."""
     mean_correction_width: float = 0.0
     """0: the mean is the local regression's mu(c*) = beta^T x*, as published. w in (0, 1): the
     weighted mean residual of a window w times as wide is added, mu(c*) + sum_i p'_i (theta_i -
@@ -228,12 +248,21 @@ class LocalFitConfig:
         ``covariance_source`` = "steps", else ``steps_share``."""
         return 1.0 if self.covariance_source == "steps" else float(self.steps_share)
 
+    def gamma_at(self, step: int) -> float:
+        """CECER's reduction per parameter for the asks after tell ``step`` (0 for the first)."""
+        return scheduled_gamma(self.gamma_per_dim, self.gamma_per_dim_final,
+                               self.gamma_decay_iterations, step)
+
     def __post_init__(self) -> None:
         check_gamma_per_dim(self.gamma_per_dim)
+        if not 0 <= float(self.gamma_per_dim_final) <= MAX_GAMMA_PER_DIM:
+            raise ValueError(f"learner.gamma_per_dim_final must lie in [0, "
+                             f"{MAX_GAMMA_PER_DIM:g}] (0: a constant gamma_per_dim), got "
+                             f"{self.gamma_per_dim_final}")
         for key in ("ridge_scale", "jitter_scale", "psd_tolerance", "moment_weight_floor"):
             if not float(getattr(self, key)) >= 0:
                 raise ValueError(f"learner.{key} must be >= 0, got {getattr(self, key)}")
-        for key in ("query_chunk", "cecer_bisection_steps"):
+        for key in ("query_chunk", "cecer_bisection_steps", "gamma_decay_iterations"):
             if int(getattr(self, key)) < 1:
                 raise ValueError(f"learner.{key} must be >= 1, got {getattr(self, key)}")
         if int(self.query_threads) < 0:

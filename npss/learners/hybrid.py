@@ -56,6 +56,17 @@ HOLE_BANDWIDTH_SCALES: tuple[float, ...] = (3.0, 0.65, 0.65)
 #: 1.0 % as before; shares 0.5 and 0.75 succeed more (0.172, 0.192) but 1.2 % and 1.4 % of their
 #: held-out means collide (docs/ablations.md#sec-47).
 HOLE_STEPS_SHARE = 0.25
+#: On ``hole_toolbox`` only, a faster start: the bound starts at 1.5 and reaches 0.15 by weighting
+#: step 250 (not 500), CECER contracts 0.04 nats per parameter at first and 0.02 from tell 250 on
+#: (``gamma_per_dim_final``, linear), and a quarter of S comes from the steps as on ``hole``.
+#: The defaults of ``hole`` missed the ``hole_toolbox`` check of 150 iterations (the held-out
+#: distance 10x closer, the exploration colliding less at the end than at the start): trials 0 /
+#: 1, 6.5x / 6.7x with the collisions rising; with these values 44x / 35x with them falling. At
+#: 500 iterations the means end about as close and collide less, but succeed less
+#: (docs/ablations.md, sections 21, 48 and 49, which give the 5-trial numbers).
+TOOLBOX_FAST_START: dict[str, Any] = {
+    "epsilon": 1.5, "epsilon_decay_iterations": 250, "gamma_per_dim": 0.04,
+    "gamma_per_dim_final": 0.02, "gamma_decay_iterations": 250, "steps_share": HOLE_STEPS_SHARE}
 
 
 @dataclass(frozen=True)
@@ -130,7 +141,7 @@ class HybridLearner(LocallyWeightedLearner):
     task_defaults: ClassVar[dict[str, dict[str, Any]]] = {
         "hole": {**HOLE_DEFAULTS, "bandwidth_scales": HOLE_BANDWIDTH_SCALES,
                  "local_features": "quadratic", "steps_share": HOLE_STEPS_SHARE},
-        "hole_toolbox": HOLE_DEFAULTS,
+        "hole_toolbox": {**HOLE_DEFAULTS, **TOOLBOX_FAST_START},
         "cartpole": {"gamma_per_dim": 0.04},
     }
     diagnostic_keys: ClassVar[tuple[str, ...]] = (
@@ -153,6 +164,9 @@ class HybridLearner(LocallyWeightedLearner):
             d, diagnostics = self.weighting(samples.contexts, samples.returns)
         self.log_d = np.log(np.maximum(d, np.finfo(np.float64).tiny))
         return diagnostics
+
+    def _schedule_step(self) -> int:
+        return max(self.weighting.iteration - 1, 0)
 
     def _fit_weights(self, locality: Locality) -> tuple[Array, dict[str, Array]]:
         weights, kl, ess = reweight(locality, self.log_d)

@@ -91,6 +91,19 @@ class LocallyWeightedLearner(Learner):
         learner only moves its local bound's schedule on (its weighting is per query, in ask)."""
         return {}
 
+    @abstractmethod
+    def _schedule_step(self) -> int:
+        """The step of the bounds' schedules for the asks until the next tell: the tells so far
+        minus one (0 before the first)."""
+
+    def _fit_config(self) -> Any:
+        """The config of this ask's fit: ``gamma_per_dim`` moved on to this step when
+        ``gamma_per_dim_final`` > 0 (``LocalFitConfig.gamma_at``), else the config itself."""
+        if float(self.config.gamma_per_dim_final) <= 0:
+            return self.config
+        return dataclasses.replace(self.config,
+                                   gamma_per_dim=self.config.gamma_at(self._schedule_step()))
+
     def _prepare_queries(self, queries: Array, min_ess: float) -> None:  # noqa: B027
         """Work shared by all queries of one ask before its chunks (timed with the weighting
         phase; the memory learner's warm-start seeds, none for the hybrid)."""
@@ -122,8 +135,9 @@ class LocallyWeightedLearner(Learner):
         with blas_threads(self.config.fit_threads):
             with timer(self.weighting_phase):
                 self._prepare_queries(queries, min_ess)
-            policies, records, times = fit_queries(self.memory, queries, self.config, min_ess,
-                                                   self._fit_weights, self.weighting_phase)
+            policies, records, times = fit_queries(self.memory, queries, self._fit_config(),
+                                                   min_ess, self._fit_weights,
+                                                   self.weighting_phase)
         timer.add(times)
         diagnostics = self._weighting_diagnostics(records)
         return policies.mean, policies.covariance, {**diagnostics, **fit_diagnostics(policies)}

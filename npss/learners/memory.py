@@ -163,6 +163,13 @@ def weighting_diagnostics(r: dict[str, Array], degenerate: bool) -> dict[str, fl
 
 #: The memory learner's defaults on both hole-reaching tasks (``MemoryLearner.task_defaults``).
 HOLE_DEFAULTS: dict[str, Any] = {"epsilon": 1.0, "epsilon_final": 0.15}
+#: On ``hole_toolbox`` only, a quarter of CECER's sample covariance comes from the exploration
+#: steps (``LocalFitConfig.steps_share``), as for the hybrid on ``hole``. Without it the memory
+#: learner missed the ``hole_toolbox`` check of 150 iterations (the held-out distance 10x closer):
+#: trials 0 / 1, 8.4x / 6.9x; with it 14.2x / 11.1x, the exploration colliding less at the end
+#: than at the start. At 500 iterations its means end 2.7x closer and succeed 8x as often, but
+#: more of them collide (docs/ablations.md, sections 47 and 49, which give the 5-trial numbers).
+TOOLBOX_STEPS_SHARE = 0.25
 
 
 class MemoryLearner(LocallyWeightedLearner):
@@ -183,7 +190,8 @@ class MemoryLearner(LocallyWeightedLearner):
     #: against 0.0426 m; on ``hole_toolbox`` 0.107 against 0.202, 0.008 against 0.034, 0.063 m
     #: against 0.079 m. Not on cart-pole, whose 100 iterations keep the generic constant bound.
     task_defaults: ClassVar[dict[str, dict[str, Any]]] = {
-        "hole": HOLE_DEFAULTS, "hole_toolbox": HOLE_DEFAULTS,
+        "hole": HOLE_DEFAULTS,
+        "hole_toolbox": {**HOLE_DEFAULTS, "steps_share": TOOLBOX_STEPS_SHARE},
     }
     diagnostic_keys: ClassVar[tuple[str, ...]] = (
         LOCALITY_DIAGNOSTICS + WEIGHTING_DIAGNOSTICS + FIT_DIAGNOSTICS
@@ -203,7 +211,10 @@ class MemoryLearner(LocallyWeightedLearner):
         ``weighting_steps - 1`` (``MemoryConfig.epsilon_final``: it falls from ``epsilon``)."""
         cfg = self.config
         return scheduled_epsilon(cfg.epsilon, cfg.epsilon_final, cfg.epsilon_decay_iterations,
-                                 max(self.weighting_steps - 1, 0))
+                                 self._schedule_step())
+
+    def _schedule_step(self) -> int:
+        return max(self.weighting_steps - 1, 0)
 
     def _weigh_globally(self, samples: Samples, timer: Timer) -> dict[str, float]:
         """No global weights: only the next step of the local bound's schedule (logged as
