@@ -11,7 +11,13 @@ import numpy as np
 import pytest
 
 import npss
-from npss.fitting.local_fit import LocalFitConfig, fit_local, fit_local_means, prepare_memory
+from npss.fitting.local_fit import (
+    MIN_CORRECTION_WIDTH,
+    LocalFitConfig,
+    fit_local,
+    fit_local_means,
+    prepare_memory,
+)
 from npss.preprocessing import box_normalise
 from npss.samples import Samples
 
@@ -125,9 +131,24 @@ def test_corrected_mean_adds_the_narrow_windows_mean_residual(width: float) -> N
                                                LocalFitConfig(ridge_scale=0.0)), atol=1e-9)
 
 
+def test_an_empty_narrow_window_corrects_nothing() -> None:
+    """Where the narrow window's weights all underflow (the smallest width, queries away from
+    every sample), the mean stays the regression's: no correction, not the memory's mean."""
+    s = samples()
+    memory = prepare_memory(s, TASK.context_low, TASK.context_high)
+    queries = np.random.default_rng(4).uniform(0.2, 0.8, (5, 2))
+    p, q = weights_and_locality(memory, queries)
+    width = MIN_CORRECTION_WIDTH
+    assert not np.any((p * q ** (1 / width**2 - 1)).sum(axis=1) > 0)  # every window empty
+    np.testing.assert_array_equal(
+        fit_local_means(memory, p, q, queries, LocalFitConfig(mean_correction_width=width)),
+        fit_local_means(memory, p, q, queries, LocalFitConfig()))
+
+
 @pytest.mark.parametrize(("key", "value", "words"), [
     ("covariance_source", "noise", "covariance_source must be one of"),
     ("mean_correction_width", 1.0, "mean_correction_width must be 0"),
+    ("mean_correction_width", 1e-300, r"mean_correction_width must be 0 .* \[0.001, 1\)"),
     ("mean_correction_width", -0.5, "mean_correction_width must be 0"),
     ("steps_share", 1.5, r"steps_share must lie in \[0, 1\]"),
     ("steps_share", -0.1, r"steps_share must lie in \[0, 1\]")])

@@ -68,6 +68,11 @@ COVARIANCE_SOURCES = ("residuals", "steps")
 MAX_GAMMA_PER_DIM = 1e6
 
 
+#: Smallest ``mean_correction_width`` other than 0: q^(1 / w^2) of a narrower window underflows
+#: for every sample not at the query itself (and 1 / w^2 overflows for w below ~1e-154).
+MIN_CORRECTION_WIDTH = 1e-3
+
+
 def check_gamma_per_dim(value: float) -> None:
     """The check of ``learner.gamma_per_dim`` that every entropy-controlled learner shares:
     0 <= value <= MAX_GAMMA_PER_DIM."""
@@ -297,9 +302,9 @@ class LocalFitConfig:
                              "covariance: it needs learner.covariance_source=residuals, got "
                              f"{self.covariance_source!r}")
         width = float(self.mean_correction_width)
-        if not (width == 0.0 or 0.0 < width < 1.0):
+        if not (width == 0.0 or MIN_CORRECTION_WIDTH <= width < 1.0):
             raise ValueError("learner.mean_correction_width must be 0 (no correction) or lie "
-                             f"in (0, 1), got {self.mean_correction_width}")
+                             f"in [{MIN_CORRECTION_WIDTH:g}, 1), got {self.mean_correction_width}")
         if int(self.fit_threads) < 0:
             raise ValueError(f"learner.fit_threads must be >= 0, got {self.fit_threads}")
         if int(self.query_threads) > 1 and int(self.fit_threads) != 1:
@@ -539,9 +544,12 @@ def mean_correction(design: Design, weights: Array, q: Array, beta: Array, width
     """The weighted mean residual (m, D) of the fit beta (m, k, D) in a window ``width`` (0 < w <
     1) times as wide as the locality q (m, n): sum_i p'_i (theta_i - beta^T x_i) with p' =
     weights q^(1 / w^2 - 1), normalised per row (``LocalFitConfig.mean_correction_width``)."""
-    narrow = _row_normalised(weights * q ** (1.0 / width**2 - 1.0))
+    raw = weights * q ** (1.0 / width**2 - 1.0)
+    total = raw.sum(axis=1, keepdims=True)
+    narrow = raw / np.maximum(total, np.finfo(float).tiny)
     fitted = np.einsum("mk,mkd->md", narrow @ design.inputs, beta)
-    return narrow @ design.centred + design.mean - fitted
+    # a window so narrow that every weight underflows holds no residual: no correction
+    return np.where(total > 0, narrow @ design.centred + design.mean - fitted, 0.0)
 
 
 def _row_normalised(weights: Array) -> Array:
