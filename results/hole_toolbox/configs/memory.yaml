@@ -54,6 +54,8 @@ task_options:
   chunk_episodes: 600
 learner_options:
   gamma_per_dim: 0.04
+  gamma_per_dim_final: 0.0
+  gamma_decay_iterations: 500
   local_features: squares
   ridge_scale: 0.0001
   query_chunk: 300
@@ -67,6 +69,9 @@ learner_options:
   entropy_uniform_share: 0.0
   cecer_max_expansion: 0.0
   moment_weight_floor: 1.0e-30
+  covariance_source: residuals
+  steps_share: 0.25
+  mean_correction_width: 0.0
   fit_threads: 1
   epsilon: 1.0
   epsilon_final: 0.15

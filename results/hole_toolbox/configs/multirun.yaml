@@ -97,6 +97,8 @@ hydra:
     loggers:
       logging_example:
         level: DEBUG
+      alembic:
+        level: WARNING
     disable_existing_loggers: false
   job_logging:
     version: 1
@@ -178,9 +180,9 @@ hydra:
   verbose: false
 learner:
   name: hybrid
-  epsilon: 1.0
+  epsilon: 1.5
   epsilon_final: 0.15
-  epsilon_decay_iterations: 500
+  epsilon_decay_iterations: 250
   features: nystrom
   nystrom_size: 500
   nystrom_jitter: 1.0e-08
@@ -216,7 +218,9 @@ learner:
   ess_factor: 10.0
   return_transform: none
   dual_threads: 1
-  gamma_per_dim: 0.02
+  gamma_per_dim: 0.04
+  gamma_per_dim_final: 0.02
+  gamma_decay_iterations: 250
   local_features: squares
   ridge_scale: 0.0001
   query_chunk: 300
@@ -230,6 +234,9 @@ learner:
   entropy_uniform_share: 0.0
   cecer_max_expansion: 0.0
   moment_weight_floor: 1.0e-30
+  covariance_source: residuals
+  steps_share: 0.25
+  mean_correction_width: 0.0
   fit_threads: 1
   bandwidth: 0.15
   adapt_bandwidth: true
