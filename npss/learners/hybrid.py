@@ -61,9 +61,11 @@ HOLE_STEPS_SHARE = 0.25
 #: (``gamma_per_dim_final``, linear), and a quarter of S comes from the steps as on ``hole``.
 #: The defaults of ``hole`` missed the ``hole_toolbox`` check of 150 iterations (the held-out
 #: distance 10x closer, the exploration colliding less at the end than at the start): trials 0 /
-#: 1, 6.5x / 6.7x with the collisions rising; with these values 44x / 35x with them falling. At
-#: 500 iterations the means end about as close and collide less, but succeed less
-#: (docs/ablations.md, sections 21, 48 and 49, which give the 5-trial numbers).
+#: 1, 6.5x / 6.7x with the collisions rising; with these values 44x / 35x with them falling
+#: (11.8-26.9x in trials 2-4, 23.9x / 14.8x with seed 1). At 500 iterations (5 trials) the
+#: means end as close (0.0129 m against 0.0131 m) and collide less (exploratory 9.8 % against
+#: 11.3 %, held-out 0 % as before), but succeed less (13.6 % against 16.8 %), and the held-out
+#: return is 8 % worse (docs/ablations.md, sections 21, 48 and 49).
 TOOLBOX_FAST_START: dict[str, Any] = {
     "epsilon": 1.5, "epsilon_decay_iterations": 250, "gamma_per_dim": 0.04,
     "gamma_per_dim_final": 0.02, "gamma_decay_iterations": 250, "steps_share": HOLE_STEPS_SHARE}

@@ -167,8 +167,10 @@ HOLE_DEFAULTS: dict[str, Any] = {"epsilon": 1.0, "epsilon_final": 0.15}
 #: steps (``LocalFitConfig.steps_share``), as for the hybrid on ``hole``. Without it the memory
 #: learner missed the ``hole_toolbox`` check of 150 iterations (the held-out distance 10x closer):
 #: trials 0 / 1, 8.4x / 6.9x; with it 14.2x / 11.1x, the exploration colliding less at the end
-#: than at the start. At 500 iterations its means end 2.7x closer and succeed 8x as often, but
-#: more of them collide (docs/ablations.md, sections 47 and 49, which give the 5-trial numbers).
+#: than at the start (a marginal pass on other seeds: 9.9-10.2x in trials 2-4, 11.6x / 8.7x with
+#: seed 1). At 500 iterations (5 trials) its means end 2.7x closer (0.0229 m against 0.063 m) and
+#: succeed 8x as often (12.8 % against 1.6 %), but more of them collide (1.2 % against 0.8 %;
+#: docs/ablations.md, sections 47 and 49).
 TOOLBOX_STEPS_SHARE = 0.25
 
 

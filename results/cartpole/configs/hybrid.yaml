@@ -66,6 +66,8 @@ learner_options:
   return_transform: none
   dual_threads: 1
   gamma_per_dim: 0.04
+  gamma_per_dim_final: 0.0
+  gamma_decay_iterations: 500
   local_features: linear
   ridge_scale: 0.0001
   query_chunk: 300

@@ -28,6 +28,8 @@ task_options:
   - 1.0
 learner_options:
   gamma_per_dim: 0.04
+  gamma_per_dim_final: 0.0
+  gamma_decay_iterations: 500
   local_features: squares
   ridge_scale: 0.0001
   query_chunk: 300
