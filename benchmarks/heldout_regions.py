@@ -1,0 +1,86 @@
+"""Where in the context box a finished hole-reaching run's held-out means fall short, and how much
+of their fit weights the colliding samples of the memory still hold there.
+
+    python benchmarks/heldout_regions.py RUN_FOLDER [RUN_FOLDER ...] [--trial 0]
+
+For a run folder of ``npss-run`` with ``task=hole`` (its ``config.yaml`` and the newest usable
+checkpoint of ``--trial``), the learner is rebuilt as in ``benchmarks/proposal_spread.py`` and its
+policy means are rolled out at the run's held-out contexts (the same contexts as the run's
+evaluation). The contexts are split into the "corner" (deep holes near the arm's base: the depth
+in the upper third of the box and the position in the lower third) and the rest. Printed per
+folder:
+
+- the held-out distance (mean and median), its mean in the corner and elsewhere, and the held-out
+  means that collide, by region and at deep holes;
+- for the learner's fit weights P of those queries (for memory, the local duals' weights; for the
+  hybrid, the reweighted global weights) against the locality q: the share of each weighting that
+  falls on colliding samples of the memory (return <= -collision_penalty, which on `hole` holds
+  exactly for the episodes that collided) and the median ESS of P, by region.
+
+docs/ablations.md, section 51, reads these numbers. The eager learner and C-REPS have no
+locality, so only the first line is printed for them.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+from proposal_spread import load  # benchmarks/proposal_spread.py, beside this script
+
+from npss.experiment.trial import held_out_contexts
+from npss.numerics import blas_threads
+from npss.weighting.locality import adaptive_locality, locality_coordinates
+
+
+def corner(unit: np.ndarray) -> np.ndarray:
+    """Contexts in box units (n, 3: w, x_c, d) whose hole is deep and near the arm's base."""
+    return (unit[:, 2] > 2 / 3) & (unit[:, 1] < 1 / 3)
+
+
+def fit_weights(learner, task, memory, contexts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(q, P) (Q, n): the locality and the fit weights of a locally weighted learner's queries."""
+    queries, min_ess = learner._queries(contexts, "heldout_regions")
+    samples = locality_coordinates(memory.contexts, task.context_low, task.context_high,
+                                   learner.config.bandwidth_scales)
+    with blas_threads(1):
+        learner._prepare_queries(queries, min_ess)
+        locality = adaptive_locality(queries, samples, learner.config, min_ess)
+        weights, _ = learner._fit_weights(locality)
+    return locality.q, weights
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("folders", nargs="+", type=Path)
+    parser.add_argument("--trial", type=int, default=0)
+    args = parser.parse_args()
+    for folder in args.folders:
+        config, task, learner, memory = load(folder, args.trial)
+        if config.task != "hole":
+            raise SystemExit(f"{folder}: task {config.task!r}; this diagnostic reads task=hole")
+        contexts = held_out_contexts(config, task)
+        details = task.rollout(learner.predict_mean(contexts), contexts,
+                               np.random.default_rng(0)).details
+        unit = (contexts - task.context_low) / (task.context_high - task.context_low)
+        inside = corner(unit)
+        distance, collided = details["distance"], details["collided"].astype(bool)
+        print(f"{folder} (trial {args.trial}): held-out distance mean {distance.mean():.4f} m, "
+              f"median {np.median(distance):.4f} m; corner ({inside.sum()} contexts) "
+              f"{distance[inside].mean():.4f} m, elsewhere {distance[~inside].mean():.4f} m; "
+              f"colliding means {collided[inside].sum()} in the corner, "
+              f"{collided[~inside].sum()} elsewhere, {collided[unit[:, 2] > 2 / 3].sum()} of all "
+              f"at deep holes (depth in the box's upper third)")
+        if not hasattr(learner, "_fit_weights"):
+            continue
+        q, weights = fit_weights(learner, task, memory, contexts)
+        failed = (memory.returns <= -task.config.collision_penalty).astype(float)
+        for name, rows in (("corner", inside), ("elsewhere", ~inside)):
+            ess = 1.0 / np.sum(weights[rows] ** 2, axis=1)
+            print(f"  {name}: colliding samples hold {np.mean(q[rows] @ failed):.3f} of q and "
+                  f"{np.mean(weights[rows] @ failed):.4f} of P; ESS of P {np.median(ess):.0f}")
+
+
+if __name__ == "__main__":
+    main()
