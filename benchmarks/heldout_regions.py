@@ -4,18 +4,22 @@ of their fit weights the colliding samples of the memory still hold there.
     python benchmarks/heldout_regions.py RUN_FOLDER [RUN_FOLDER ...] [--trial 0]
 
 For a run folder of ``npss-run`` with ``task=hole`` (its ``config.yaml`` and the newest usable
-checkpoint of ``--trial``), the learner is rebuilt as in ``benchmarks/proposal_spread.py`` and its
-policy means are rolled out at the run's held-out contexts (the same contexts as the run's
-evaluation). The contexts are split into the "corner" (deep holes near the arm's base: the depth
-in the upper third of the box and the position in the lower third) and the rest. Printed per
-folder:
+checkpoint of ``--trial``), the learner is rebuilt as in ``benchmarks/proposal_spread.py`` (its
+checkpointed state, then one ``tell`` of the checkpointed memory: the policy of the tell after the
+checkpoint's iteration, one tell later than that iteration's logged evaluation) and its policy
+means are rolled out at the run's held-out contexts (the same contexts as the run's evaluation).
+The contexts are split into the "corner" (deep holes near the arm's base: the depth in the upper
+third of the box and the position in the lower third) and the rest. Printed per folder:
 
 - the held-out distance (mean and median), its mean in the corner and elsewhere, and the held-out
   means that collide, by region and at deep holes;
 - for the learner's fit weights P of those queries (for memory, the local duals' weights; for the
   hybrid, the reweighted global weights) against the locality q: the share of each weighting that
   falls on colliding samples of the memory (return <= -collision_penalty, which on `hole` holds
-  exactly for the episodes that collided) and the median ESS of P, by region.
+  exactly for the episodes that collided), the median ESS of P and KL(P || q), by region;
+- how much P selects among the free (non-colliding) samples alone: with both weightings
+  renormalised over them, the median KL(P || q) and the median mean return under q and under P.
+  What a query's bound spends on dropping the colliding samples is not left for this selection.
 
 docs/ablations.md, section 51, reads these numbers. The eager learner and C-REPS have no
 locality, so only the first line is printed for them.
@@ -28,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 from proposal_spread import load  # benchmarks/proposal_spread.py, beside this script
+from scipy.special import rel_entr
 
 from npss.experiment.trial import held_out_contexts
 from npss.numerics import blas_threads
@@ -49,6 +54,23 @@ def fit_weights(learner, task, memory, contexts: np.ndarray) -> tuple[np.ndarray
         locality = adaptive_locality(queries, samples, learner.config, min_ess)
         weights, _ = learner._fit_weights(locality)
     return locality.q, weights
+
+
+def print_weights(name: str, q: np.ndarray, weights: np.ndarray, failed: np.ndarray,
+                  returns: np.ndarray) -> None:
+    """One region's lines: the colliding samples' share of q and P, and how much P selects among
+    the free (non-colliding) samples, each weighting renormalised over them."""
+    ess = 1.0 / np.sum(weights**2, axis=1)
+    kl = rel_entr(weights, q).sum(axis=1)
+    print(f"  {name}: colliding samples hold {np.mean(q @ failed):.3f} of q and "
+          f"{np.mean(weights @ failed):.4f} of P; ESS of P {np.median(ess):.0f}; "
+          f"KL(P || q) {np.median(kl):.3f}")
+    free_q = q[:, ~failed] / q[:, ~failed].sum(axis=1, keepdims=True)
+    free_p = weights[:, ~failed] / weights[:, ~failed].sum(axis=1, keepdims=True)
+    free_kl = rel_entr(free_p, free_q).sum(axis=1)
+    print(f"    free samples alone: KL(P || q) {np.median(free_kl):.3f}, "
+          f"mean return under q {np.median(free_q @ returns[~failed]):.4f}, "
+          f"under P {np.median(free_p @ returns[~failed]):.4f}")
 
 
 def main() -> None:
@@ -75,12 +97,9 @@ def main() -> None:
         if not hasattr(learner, "_fit_weights"):
             continue
         q, weights = fit_weights(learner, task, memory, contexts)
-        failed = (memory.returns <= -task.config.collision_penalty).astype(float)
+        failed = memory.returns <= -task.config.collision_penalty
         for name, rows in (("corner", inside), ("elsewhere", ~inside)):
-            ess = 1.0 / np.sum(weights[rows] ** 2, axis=1)
-            print(f"  {name}: colliding samples hold {np.mean(q[rows] @ failed):.3f} of q and "
-                  f"{np.mean(weights[rows] @ failed):.4f} of P; ESS of P {np.median(ess):.0f}")
-
+            print_weights(name, q[rows], weights[rows], failed, memory.returns)
 
 if __name__ == "__main__":
     main()
