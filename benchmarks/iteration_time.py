@@ -10,10 +10,12 @@ hold the rollouts, the held-out evaluation, the baseline selections and the logs
 has them. From the run's ``iterations.csv`` the script takes ``t_iteration`` of iterations
 11-30 and prints the statistic that each target names: the median for the memory learner and
 C-REPS, the mean for the hybrid and eager learners, whose means hold the baseline selection of
-iteration 26 (``learner.cv_every``). The learners' runs alternate, since the machine's speed
-drifts from hour to hour (results/REPORT.md), and the machine's rates (``speed.rates``: a
-one-thread GEMM and np.exp) are printed before and after. Run it on an otherwise idle machine:
-any other process on the cores slows every number.
+iteration 26 (``learner.cv_every``), and beside it the median of each phase (``t_tell``,
+``t_ask``, ``t_rollout``, ``t_eval``; on two cores the held-out means of ``t_eval`` run beside
+the rollouts, so the phases add up to more than ``t_iteration``). The learners' runs alternate,
+since the machine's speed drifts from hour to hour (results/REPORT.md), and the machine's rates
+(``speed.rates``: a one-thread GEMM and np.exp) are printed before and after. Run it on an
+otherwise idle machine: any other process on the cores slows every number.
 """
 
 from __future__ import annotations
@@ -31,12 +33,15 @@ from speed import rates  # benchmarks/speed.py, beside this script
 TARGETS = {"memory": ("median", 0.15), "hybrid": ("mean", 0.15), "eager": ("mean", 0.25),
            "creps": ("median", 0.08)}
 FIRST, LAST = 11, 30
+#: The phase columns of iterations.csv printed beside t_iteration (their medians).
+PHASES = ("t_tell", "t_ask", "t_rollout", "t_eval")
 #: The command: npss-run through the interpreter that runs this script.
 COMMAND = [sys.executable, "-c", "import sys; from npss.cli.run import main; sys.exit(main())"]
 
 
-def one_run(learner: str, folder: Path) -> pd.Series:
-    """t_iteration (s) of iterations FIRST..LAST of a fresh lone hole run of ``learner``."""
+def one_run(learner: str, folder: Path) -> pd.DataFrame:
+    """t_iteration and PHASES (s) of iterations FIRST..LAST of a fresh lone hole run of
+    ``learner``."""
     done = subprocess.run([*COMMAND, f"learner={learner}", "task=hole", "trials=1",
                            f"schedule.iterations={LAST}", "progress=false",
                            f"hydra.run.dir={folder}"], capture_output=True, text=True)
@@ -44,7 +49,7 @@ def one_run(learner: str, folder: Path) -> pd.Series:
         last = (done.stderr.strip().splitlines() or ["no message"])[-1]
         sys.exit(f"iteration_time.py: npss-run learner={learner} failed: {last}")
     rows = pd.read_csv(folder / "iterations.csv")
-    return rows.loc[rows.iteration.between(FIRST, LAST), "t_iteration"]
+    return rows.loc[rows.iteration.between(FIRST, LAST), ["t_iteration", *PHASES]]
 
 
 def rates_line(label: str) -> str:
@@ -70,16 +75,19 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="npss-iteration-time-") as tmp:
         for run in range(args.repeats):
             for learner in learners:
-                times = one_run(learner, Path(tmp) / f"{learner}_{run}")
+                frame = one_run(learner, Path(tmp) / f"{learner}_{run}")
+                times, phases = frame["t_iteration"], frame[list(PHASES)].median()
                 statistic, target = TARGETS[learner]
                 value = float(getattr(times, statistic)())
                 rows.append({"learner": learner, "run": run, "statistic": statistic,
                              "t_iteration_s": value, "target_s": target,
                              "within": value <= target, "median_s": float(times.median()),
-                             "mean_s": float(times.mean())})
+                             "mean_s": float(times.mean()),
+                             **{f"{phase}_median_s": float(phases[phase]) for phase in PHASES}})
+                split = ", ".join(f"{phase[2:]} {phases[phase]:.3f}" for phase in PHASES)
                 print(f"  {learner:7s} run {run}: {statistic} t_iteration {value:.3f} s "
-                      f"(target {target:.2f} s, {'within' if value <= target else 'over'})",
-                      flush=True)
+                      f"(target {target:.2f} s, {'within' if value <= target else 'over'}; "
+                      f"medians {split} s)", flush=True)
     print(rates_line("machine after"))
     table = pd.DataFrame(rows)
     summary = table.groupby("learner", sort=False).agg(
