@@ -7,9 +7,10 @@ For a run folder of ``npss-run`` with ``task=hole`` (its ``config.yaml`` and the
 checkpoint of ``--trial``), the learner is rebuilt as in ``benchmarks/proposal_spread.py`` (its
 checkpointed state, then one ``tell`` of the checkpointed memory: the policy of the tell after the
 checkpoint's iteration, one tell later than that iteration's logged evaluation) and its policy
-means are rolled out at the run's held-out contexts (the same contexts as the run's evaluation).
-The contexts are split into the "corner" (deep holes near the arm's base: the depth in the upper
-third of the box and the position in the lower third) and the rest. Printed per folder:
+means are rolled out at the run's held-out contexts (the contexts and start states of the run's
+evaluation). The contexts are split into the "corner" (deep holes near the arm's base: the depth
+in the upper third of the box and the position in the lower third) and the rest. Printed per
+folder:
 
 - the held-out distance (mean and median), its mean in the corner and elsewhere, and the held-out
   means that collide, by region and at deep holes;
@@ -83,8 +84,8 @@ def main() -> None:
         if config.task != "hole":
             raise SystemExit(f"{folder}: task {config.task!r}; this diagnostic reads task=hole")
         contexts = held_out_contexts(config, task)
-        details = task.rollout(learner.predict_mean(contexts), contexts,
-                               np.random.default_rng(0)).details
+        start_states = np.random.default_rng(np.random.SeedSequence(config.seed, spawn_key=(2,)))
+        details = task.rollout(learner.predict_mean(contexts), contexts, start_states).details
         unit = (contexts - task.context_low) / (task.context_high - task.context_low)
         inside = corner(unit)
         distance, collided = details["distance"], details["collided"].astype(bool)
@@ -100,6 +101,7 @@ def main() -> None:
         failed = memory.returns <= -task.config.collision_penalty
         for name, rows in (("corner", inside), ("elsewhere", ~inside)):
             print_weights(name, q[rows], weights[rows], failed, memory.returns)
+
 
 if __name__ == "__main__":
     main()
