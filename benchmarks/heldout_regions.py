@@ -37,7 +37,7 @@ from scipy.special import rel_entr
 
 from npss.experiment.trial import held_out_contexts
 from npss.numerics import blas_threads
-from npss.weighting.locality import adaptive_locality, locality_coordinates
+from npss.weighting.locality import adaptive_locality
 
 
 def corner(unit: np.ndarray) -> np.ndarray:
@@ -45,14 +45,13 @@ def corner(unit: np.ndarray) -> np.ndarray:
     return (unit[:, 2] > 2 / 3) & (unit[:, 1] < 1 / 3)
 
 
-def fit_weights(learner, task, memory, contexts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(q, P) (Q, n): the locality and the fit weights of a locally weighted learner's queries."""
+def fit_weights(learner, contexts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(q, P) (Q, n): the locality and the fit weights of a told locally weighted learner's
+    queries (the memory's contexts in the locality's coordinates, as its ask has them)."""
     queries, min_ess = learner._queries(contexts, "heldout_regions")
-    samples = locality_coordinates(memory.contexts, task.context_low, task.context_high,
-                                   learner.config.bandwidth_scales)
     with blas_threads(1):
         learner._prepare_queries(queries, min_ess)
-        locality = adaptive_locality(queries, samples, learner.config, min_ess)
+        locality = adaptive_locality(queries, learner.memory.contexts, learner.config, min_ess)
         weights, _ = learner._fit_weights(locality)
     return locality.q, weights
 
@@ -97,7 +96,7 @@ def main() -> None:
               f"at deep holes (depth in the box's upper third)")
         if not hasattr(learner, "_fit_weights"):
             continue
-        q, weights = fit_weights(learner, task, memory, contexts)
+        q, weights = fit_weights(learner, contexts)
         failed = memory.returns <= -task.config.collision_penalty
         for name, rows in (("corner", inside), ("elsewhere", ~inside)):
             print_weights(name, q[rows], weights[rows], failed, memory.returns)
