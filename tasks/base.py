@@ -44,6 +44,11 @@ class Task(ABC):
     name: ClassVar[str]
     Config: ClassVar[type]
     detail_names: ClassVar[tuple[str, ...]] = ("steps",)
+    #: Whether two ``rollout`` calls on one instance may run at once on two threads (the task
+    #: keeps no state between calls). Then a trial rolls out the held-out evaluation's episodes
+    #: on its second thread, beside the iteration's own (``npss.experiment.trial``); the numbers
+    #: are the same either way. Off unless a task says so; every built-in task does.
+    thread_safe_rollouts: ClassVar[bool] = False
 
     def __init__(self, config: Any = None) -> None:
         self.config = self.Config() if config is None else config

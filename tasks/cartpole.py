@@ -220,6 +220,8 @@ class CartPole(Task):
     name: ClassVar[str] = "cartpole"
     Config: ClassVar[type] = CartPoleConfig
     detail_names: ClassVar[tuple[str, ...]] = ("steps", "pole_fell", "cart_off_track")
+    #: The vectorised physics keeps no state between rollouts (no gymnasium env is held).
+    thread_safe_rollouts: ClassVar[bool] = True
 
     config: CartPoleConfig
 

@@ -192,6 +192,8 @@ class JointDMPReaching:
     detail_names: ClassVar[tuple[str, ...]] = (
         "steps", "collided", "final_x", "final_y", "distance", "success"
     )
+    #: Episodes are pure functions of (thetas, contexts, rng): no state between rollouts.
+    thread_safe_rollouts: ClassVar[bool] = True
 
     @property
     def context_low(self) -> Array:

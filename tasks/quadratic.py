@@ -65,6 +65,7 @@ class Quadratic(Task):
     name: ClassVar[str] = "quadratic"
     Config: ClassVar[type] = QuadraticConfig
     detail_names: ClassVar[tuple[str, ...]] = ("steps", "distance")
+    thread_safe_rollouts: ClassVar[bool] = True
 
     def __init__(self, config: QuadraticConfig | None = None) -> None:
         super().__init__(config)

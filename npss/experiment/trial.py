@@ -11,9 +11,10 @@
 
 Where the process may use more than one thread (``npss.numerics.available_threads``: a lone run
 on a machine with idle cores, not a worker of a parallel study), the held-out policy means
-(``learner.predict_mean``) are computed on a second thread while the iteration's episodes run;
-both then use one BLAS thread each, and the numbers are those of one after the other
-(docs/algorithms.md#sec-8.2).
+(``learner.predict_mean``) are computed on a second thread while the iteration's episodes run,
+and so are their own episodes if the task allows two rollouts at once
+(``Task.thread_safe_rollouts``); both threads then use one BLAS thread each, and the numbers are
+those of one after the other (docs/algorithms.md#sec-8.2).
 
 Random streams of trial t: ``SeedSequence(seed, spawn_key=(0, t))`` spawns the context, the
 exploration and the environment generators; the held-out contexts come from
@@ -179,7 +180,12 @@ def run_trial(
         due = schedule.eval_contexts > 0 and iteration % schedule.eval_every == 0
         beside = pool is not None and due
         with blas_threads(1) if beside else nullcontext():
-            means = pool.submit(_timed, learner.predict_mean, eval_contexts) if beside else None
+            means = None
+            if beside and task.thread_safe_rollouts:  # the means and their episodes
+                means = pool.submit(_evaluate_mean, task, learner, eval_contexts, config.seed,
+                                    where, drop)
+            elif beside:
+                means = pool.submit(_timed, learner.predict_mean, eval_contexts)
             try:
                 t0 = time.perf_counter()
                 episodes, valid = _rollout(
@@ -196,7 +202,9 @@ def run_trial(
             new, schedule.keep)
         stats["rollouts"] += int(valid.sum())
         evaluated, t_eval = {}, 0.0
-        if due:
+        if beside and task.thread_safe_rollouts:
+            evaluated, t_eval = means.result()
+        elif due:
             evaluated, t_eval = _evaluate_mean(task, learner, eval_contexts, config.seed, where,
                                                drop, means)
         row.update(
