@@ -8,8 +8,9 @@ episodes are simulated at once:
 1. DMP velocities (tasks/dmp.py): the DMP is linear in theta for a fixed start, so the desired
    velocities of all episodes are one product with a precomputed (steps x 6) response matrix.
 2. Clip to +-max_vel, integrate q_{t+1} = q_t + dt u_t (cumulative sum), kinematics.
-3. Collisions after every step (tasks/hole_collision.py, exact to the 100-point wall test), the
-   first collision ends the episode, and the reward sums are truncated there.
+3. Collisions after every step (tasks/hole_collision.py, exact to the 100-point wall test,
+   behind the float32 screen of tasks/hole_screen.py, which gives the same collisions bit for
+   bit), the first collision ends the episode, and the reward sums are truncated there.
 
 | context c (order fixed) | range (paper) | meaning                                    |
 |-------------------------|---------------|--------------------------------------------|
@@ -58,7 +59,7 @@ from numpy.typing import NDArray
 
 from npss.tasks.base import Array, Episodes, Task
 from npss.tasks.dmp import basis_centres, basis_widths, forcing_features, phases, response_matrices
-from npss.tasks.hole_collision import forward_kinematics, self_collisions, wall_collisions
+from npss.tasks.hole_screen import first_collisions, tip_positions
 
 
 def _vector(key: str, value: Any, size: int) -> Array:
@@ -267,19 +268,14 @@ class HoleReaching(JointDMPReaching, Task):
         q = np.cumsum(np.concatenate([start, cfg.dt * u], axis=2), axis=2)[:, :, 1:]
         acc = np.diff(u, axis=2, prepend=0.0) / cfg.dt
         acc_costs = cfg.acc_cost * np.sum(acc**2, axis=0)
-        vectors, joints = forward_kinematics(q, np.asarray(cfg.link_lengths, dtype=np.float64))
-
         width, centre, depth = (c[:, None] for c in contexts.T)
-        wall = wall_collisions(
-            joints[:, :-1], vectors, centre - width / 2, centre + width / 2, depth,
-            cfg.points_per_link,
-        )
-        collisions = wall.any(axis=0) | self_collisions(q, joints)
-        collided = collisions.any(axis=1)
-        last = np.where(collided, np.argmax(collisions, axis=1), steps - 1)
+        first = first_collisions(q, cfg.link_lengths, centre - width / 2, centre + width / 2,
+                                 depth, cfg.points_per_link)
+        collided = first < steps
+        last = np.minimum(first, steps - 1)
 
         rows = np.arange(n)
-        final = joints[:, -1, rows, last].T
+        final = tip_positions(q[:, rows, last], cfg.link_lengths)
         distance = np.linalg.norm(final - np.hstack([centre, -depth]), axis=1)
         step_rewards = np.where(np.arange(steps) <= last[:, None], -acc_costs, 0.0)
         step_rewards[rows, last] += -(distance**2) - cfg.collision_penalty * collided
