@@ -3,6 +3,10 @@
     python benchmarks/iteration_time.py                          # 3 runs per learner
     python benchmarks/iteration_time.py --repeats 5 --learners memory,hybrid
     python benchmarks/iteration_time.py --csv iteration_time.csv
+    python benchmarks/iteration_time.py --variant f32:learner.reference_precision=float32
+
+Each ``--variant NAME:KEY=VALUE,...`` adds runs with those overrides beside the defaults' runs
+(the variants alternate within every repeat, the A/B protocol of docs/algorithms.md#sec-8.2).
 
 Each run is ``npss-run learner=<name> task=hole trials=1 schedule.iterations=30`` in a fresh
 process and a temporary folder: the project's own command with every default, so the numbers
@@ -21,6 +25,7 @@ otherwise idle machine: any other process on the cores slows every number.
 from __future__ import annotations
 
 import argparse
+import itertools
 import subprocess
 import sys
 import tempfile
@@ -39,12 +44,12 @@ PHASES = ("t_tell", "t_ask", "t_rollout", "t_eval")
 COMMAND = [sys.executable, "-c", "import sys; from npss.cli.run import main; sys.exit(main())"]
 
 
-def one_run(learner: str, folder: Path) -> pd.DataFrame:
+def one_run(learner: str, folder: Path, overrides: tuple[str, ...] = ()) -> pd.DataFrame:
     """t_iteration and PHASES (s) of iterations FIRST..LAST of a fresh lone hole run of
-    ``learner``."""
+    ``learner`` with the command-line ``overrides``."""
     done = subprocess.run([*COMMAND, f"learner={learner}", "task=hole", "trials=1",
                            f"schedule.iterations={LAST}", "progress=false",
-                           f"hydra.run.dir={folder}"], capture_output=True, text=True)
+                           f"hydra.run.dir={folder}", *overrides], capture_output=True, text=True)
     if done.returncode != 0:
         last = (done.stderr.strip().splitlines() or ["no message"])[-1]
         sys.exit(f"iteration_time.py: npss-run learner={learner} failed: {last}")
@@ -63,7 +68,16 @@ def main() -> None:
     parser.add_argument("--learners", default=",".join(TARGETS),
                         help=f"comma-separated, from {', '.join(TARGETS)}")
     parser.add_argument("--csv", type=Path, help="also write the per-run table here")
+    parser.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE,...",
+                        help="also time the learners with these overrides (repeatable)")
     args = parser.parse_args()
+    variants: dict[str, tuple[str, ...]] = {"defaults": ()}
+    for spec in args.variant:
+        name, _, overrides = spec.partition(":")
+        if not name or not overrides or name in variants or "=" not in overrides:
+            parser.error(f"--variant must read NAME:KEY=VALUE[,KEY=VALUE...] with a new NAME, "
+                         f"got {spec!r}")
+        variants[name] = tuple(overrides.split(","))
     learners = [name.strip() for name in args.learners.split(",") if name.strip()]
     unknown = sorted(set(learners) - set(TARGETS))
     if unknown or not learners:
@@ -74,23 +88,25 @@ def main() -> None:
     rows = []
     with tempfile.TemporaryDirectory(prefix="npss-iteration-time-") as tmp:
         for run in range(args.repeats):
-            for learner in learners:
-                frame = one_run(learner, Path(tmp) / f"{learner}_{run}")
+            for learner, (variant, overrides) in itertools.product(learners, variants.items()):
+                frame = one_run(learner, Path(tmp) / f"{learner}_{variant}_{run}", overrides)
                 times, phases = frame["t_iteration"], frame[list(PHASES)].median()
                 statistic, target = TARGETS[learner]
                 value = float(getattr(times, statistic)())
-                rows.append({"learner": learner, "run": run, "statistic": statistic,
+                rows.append({"learner": learner, "variant": variant, "run": run,
+                             "statistic": statistic,
                              "t_iteration_s": value, "target_s": target,
                              "within": value <= target, "median_s": float(times.median()),
                              "mean_s": float(times.mean()),
                              **{f"{phase}_median_s": float(phases[phase]) for phase in PHASES}})
                 split = ", ".join(f"{phase[2:]} {phases[phase]:.3f}" for phase in PHASES)
-                print(f"  {learner:7s} run {run}: {statistic} t_iteration {value:.3f} s "
+                label = learner if variant == "defaults" else f"{learner} [{variant}]"
+                print(f"  {label} run {run}: {statistic} t_iteration {value:.3f} s "
                       f"(target {target:.2f} s, {'within' if value <= target else 'over'}; "
                       f"medians {split} s)", flush=True)
     print(rates_line("machine after"))
     table = pd.DataFrame(rows)
-    summary = table.groupby("learner", sort=False).agg(
+    summary = table.groupby(["learner", "variant"], sort=False).agg(
         statistic=("statistic", "first"), runs=("run", "size"), within=("within", "sum"),
         lowest_s=("t_iteration_s", "min"), middle_s=("t_iteration_s", "median"),
         highest_s=("t_iteration_s", "max"), target_s=("target_s", "first"))

@@ -58,6 +58,11 @@ from npss.weighting.locality import Locality, adaptive_locality, locality_coordi
 
 ENTROPY_REFERENCES = ("previous", "memory")
 ENTROPY_TARGETS = ("covariance", "entropy")
+REFERENCE_PRECISIONS = ("float64", "float32")
+#: Reference weights (of a row sum of 1) below this become 0 in the float32 product: below
+#: 1.2e-38 they would be float32 subnormals, and dropping them moves an entry of Sigma_old(c*)
+#: by at most n 1e-30 max_i |Sigma_i,ab|, far below float32 rounding.
+FLOAT32_FLUSH = 1e-30
 ENTROPY_RULES = ("bound", "schedule")
 LOCAL_FEATURES = ("linear", "squares", "quadratic")
 COVARIANCE_SOURCES = ("residuals", "steps")
@@ -178,6 +183,18 @@ class LocalFitConfig:
     distance 0.036 / 0.049 m (seeds 0 / 1, ``benchmarks/hole_probe.py`` loop) at iterations 500 /
     300 against 0.088 / 0.128 m with "previous" and "entropy", which had matched it at iteration
     150. The faster rule is one key away (with ``gamma_per_dim`` 0.006 it tracks this default)."""
+    reference_precision: str = "float64"
+    """The precision of the q-average Sigma_old(c*) = sum_i q_i Sigma_i (``old_covariances``):
+    "float64", or "float32", where the stored covariances are kept packed in float32 and the
+    product (m, n) x (n, D (D + 1) / 2) runs in single precision (twice as fast; the result is
+    float64 again). Every entry then errs by at most gamma_(n+2) sqrt(Sigma_aa Sigma_bb)
+    (gamma_k = k u / (1 - k u), u = 2^-24: the stored entries are PSD, so sum_i q_i |Sigma_i,ab|
+    <= sqrt(Sigma_aa Sigma_bb)); the means do not depend on it. Default (not from the paper):
+    "float64", the precision of the committed studies (results/). Measured (docs/algorithms.md
+    Sec. 8.2): the product of 300 queries took 9.2 ms against 18.2 ms, and late on the hole task
+    (iteration 500) Sigma_old(c*) whitened by the float64 one stayed within 2.1e-4 of the
+    identity; whole lone hole runs were 0-12 % faster (memory) and 1-5 % (hybrid). Every number
+    of both learners moves with it, so it waits for the next rerun of the studies."""
     entropy_target: str = "covariance"
     """The target entropy of CECER: "covariance", H(Sigma_old(c*)) - gamma, as published, or
     "entropy", (the q-weighted mean of the reference samples' own entropies) - gamma, which
@@ -279,6 +296,9 @@ class LocalFitConfig:
         if self.entropy_target not in ENTROPY_TARGETS:
             raise ValueError(f"learner.entropy_target must be one of {ENTROPY_TARGETS}, "
                              f"got {self.entropy_target!r}")
+        if self.reference_precision not in REFERENCE_PRECISIONS:
+            raise ValueError(f"learner.reference_precision must be one of "
+                             f"{REFERENCE_PRECISIONS}, got {self.reference_precision!r}")
         if not 0.0 <= float(self.entropy_uniform_share) <= 1.0:
             raise ValueError("learner.entropy_uniform_share must lie in [0, 1], got "
                              f"{self.entropy_uniform_share}")
@@ -321,7 +341,8 @@ class MemoryArrays:
     (n, d_c; in the locality's coordinates, ``npss.weighting.locality.locality_coordinates``),
     their mean c-bar (d_c,), dual features phi = c^ - c-bar (n, d_c), standardised returns (n,)
     and whether they were degenerate, the regression design on x = [1, c^ - c-bar], the stored
-    covariances packed (n, D (D + 1) / 2), the size of the newest generation (the last
+    covariances packed (n, D (D + 1) / 2; float32 for ``reference_precision`` = "float32"), the
+    size of the newest generation (the last
     ``newest`` rows), the stored covariances' log determinants (n,) (None unless the
     entropy target needs them; NaN on rows the entropy reference does not read)."""
 
@@ -355,10 +376,22 @@ class LocalPolicies:
     target_gap: Array
 
 
+def packed_covariances(covariances: Array, precision: str = "float64") -> Array:
+    """The stored covariances (n, D, D) packed (n, D (D + 1) / 2) in ``precision``; in float32
+    with the entries that would be subnormals (|x| < 1.2e-38) set to 0."""
+    packed = pack(covariances)
+    if precision == "float64":
+        return packed
+    packed = packed.astype(np.float32)
+    packed[np.abs(packed) < np.finfo(np.float32).tiny] = 0.0
+    return packed
+
+
 def prepare_memory(
     samples: Samples, low: Array, high: Array, newest: int | None = None,
     log_dets: str | None = None, return_transform: str = "none", local_features: str = "linear",
     bandwidth_scales: tuple[float, ...] | None = None, steps_share: float = 0.0,
+    reference_precision: str = "float64",
 ) -> MemoryArrays:
     """The query-independent precomputation over the memory (cheap, done once per ``tell``):
     ``newest`` rows form the newest generation (None: all), ``log_dets`` also computes log det
@@ -369,7 +402,8 @@ def prepare_memory(
     (``LocalFitConfig.local_features``); the contexts are in the locality's coordinates
     (``npss.weighting.locality.locality_coordinates`` with ``bandwidth_scales``); ``steps_share``
     blends the exploration steps theta_i - mu_i (``Samples.means``) into the design's second
-    moments (``LocalFitConfig.design_steps_share``)."""
+    moments (``LocalFitConfig.design_steps_share``); ``reference_precision`` is the dtype of the
+    packed covariances (``LocalFitConfig.reference_precision``)."""
     n = len(samples)
     share = float(steps_share)
     if share > 0.0 and samples.means is None:
@@ -396,7 +430,7 @@ def prepare_memory(
         degenerate=degenerate,
         design=prepare_design(inputs, samples.thetas,
                               samples.thetas - samples.means if share > 0.0 else None, share),
-        packed_covariances=pack(samples.covariances),
+        packed_covariances=packed_covariances(samples.covariances, reference_precision),
         newest=newest,
         log_dets=dets,
         local_features=local_features,
@@ -512,6 +546,18 @@ def reference_weights(q: Array, newest: int, reference: str) -> tuple[slice, Arr
     return rows, restricted
 
 
+def old_covariances(reference: Array, packed: Array, dim: int) -> Array:
+    """Sigma_old(c*) (m, D, D) = reference @ packed for the reference weights (m, n) and packed
+    covariances (n, D (D + 1) / 2), in the packed array's precision (float32: the weights are
+    rounded to float32 and the product returned in float64; ``LocalFitConfig.
+    reference_precision``)."""
+    if packed.dtype == np.float32:
+        weights = reference.astype(np.float32)
+        weights[weights < FLOAT32_FLUSH] = 0.0  # float32 subnormals would slow the GEMM 5-10x
+        return unpack((weights @ packed).astype(np.float64), dim)
+    return unpack(reference @ packed, dim)
+
+
 def fit_local(
     memory: MemoryArrays, weights: Array, q: Array, queries: Array, config: LocalFitConfig
 ) -> LocalPolicies:
@@ -588,7 +634,7 @@ def _fit_local(
     beta, sample_cov, recomputed = fit.beta, fit.covariance, fit.recomputed
     mean = _corrected(_local_mean(offsets, beta), design, weights, q, beta, config)
     rows, reference = reference_weights(q, memory.newest, config.entropy_reference)
-    old_cov = unpack(reference @ memory.packed_covariances[rows], dim)
+    old_cov = old_covariances(reference, memory.packed_covariances[rows], dim)
     old_chol, old_cov, old_jittered = old_cholesky(old_cov, config.jitter_scale)
     gamma = np.full(offsets.shape[0], config.gamma_per_dim * dim)
     gap = np.zeros_like(gamma)
@@ -739,5 +785,6 @@ def prepare_for_fit(
                             return_transform=getattr(config, "return_transform", "none"),
                             local_features=config.local_features,
                             bandwidth_scales=config.bandwidth_scales,
-                            steps_share=config.design_steps_share)
+                            steps_share=config.design_steps_share,
+                            reference_precision=config.reference_precision)
     return memory, {"generation_size": float(memory.newest)}
