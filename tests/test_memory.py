@@ -496,12 +496,14 @@ STEPS_AND_CORRECTION = {"covariance_source": "steps", "mean_correction_width": 0
 
 @pytest.mark.parametrize(("name", "options"), [
     *((name, {}) for name in (*LOCAL_LEARNERS, "creps")),
-    *((name, STEPS_AND_CORRECTION) for name in LOCAL_LEARNERS)])
+    *((name, STEPS_AND_CORRECTION) for name in LOCAL_LEARNERS),
+    *((name, {"fit_threads": 0}) for name in LOCAL_LEARNERS)])
 def test_predict_mean_gives_the_means_of_ask(name: str, options: dict) -> None:
     """The held-out evaluation's mean-only path (no Sigma_old, CECER or sampling) gives the
     means of ``ask`` bit for bit, before the first tell and after it, over several chunks, at the
     hole task's dimensions (D = 30, d_c = 3), so the logged evaluation is unchanged; also with
-    the steps' covariance and the corrected mean."""
+    the steps' covariance and the corrected mean, and with the fit on the BLAS's own threads
+    (where the means come from the whole moment GEMM)."""
     task = npss.make_task("quadratic", param_dim=30, context_dim=3)
     learner = make(name, task, **({} if name == "creps" else {"query_chunk": 40}), **options)
     contexts = task.sample_contexts(100, np.random.default_rng(5))

@@ -223,3 +223,24 @@ def test_negligible_columns_leave_the_moments_unchanged_within_their_bound() -> 
     few[:, 10:35] = weights[:, 40:41]  # only 2 of 60 samples left below the floor: below 25 %
     few[:, 10:12] *= 1e-40
     assert negligible_columns(few, few.sum(axis=1), 1e-30) is None
+
+
+@pytest.mark.parametrize("rows", [1, 7, 13, 40, 100, 300])
+@pytest.mark.parametrize("inputs_count", [4, 7, 10])
+def test_mean_only_moments_equal_the_full_product_bit_for_bit(rows: int, inputs_count: int) -> None:
+    """``second=False`` multiplies whole blocks of leading columns, and on one BLAS thread (the
+    local fit's default) its G and B are those of the full product bit for bit at the hole
+    task's sizes (D = 30, n = 3000; linear, squares and quadratic inputs), so the held-out
+    means equal those of ``ask``."""
+    from npss.numerics import blas_threads
+
+    rng = np.random.default_rng(rows * inputs_count)
+    inputs = np.concatenate([np.ones((3000, 1)), rng.random((3000, inputs_count - 1))], axis=1)
+    design = prepare_design(inputs, rng.standard_normal((3000, 30)))
+    weights = np.exp(-20.0 * rng.random((rows, 3000)))
+    with blas_threads(1):
+        full = weighted_moments(design, weights)
+        mean_only = weighted_moments(design, weights, second=False)
+    assert mean_only.second is None
+    np.testing.assert_array_equal(mean_only.gram, full.gram)
+    np.testing.assert_array_equal(mean_only.cross, full.cross)

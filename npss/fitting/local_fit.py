@@ -573,14 +573,15 @@ def fit_local_means(
     """Step 3 of docs/algorithms.md#sec-6.3 alone, the local means mu(c*) (m, D) for fit weights
     (m, n), the locality q (m, n; read by ``mean_correction_width`` only) and box-normalised
     queries (m, d_c): the held-out evaluation of the policy mean needs no covariance
-    (Sigma_old, CECER). The moments come from the same GEMM as in ``fit_local`` (with the
-    second moments, which are not used): a product over fewer columns may round differently
-    (2e-14 with ``local_features`` = "squares"), and this way the means are those of
-    ``fit_local`` bit for bit."""
+    (Sigma_old, CECER). On one BLAS thread (``fit_threads`` = 1, the default) the moments are
+    the leading columns of the GEMM of ``fit_local`` in whole blocks (``weighted_moments(
+    second=False)``); on several, whose split of the product depends on its width, the whole
+    GEMM. Either way the means are those of ``fit_local`` bit for bit."""
     with blas_threads(config.fit_threads):
         design = memory.design
         offsets = regression_features(queries - memory.centre, memory.local_features)
-        moments = weighted_moments(design, weights, column_floor=config.moment_weight_floor)
+        moments = weighted_moments(design, weights, second=int(config.fit_threads) != 1,
+                                   column_floor=config.moment_weight_floor)
         ridge = slope_ridge(moments.gram, offsets, config.ridge_scale)
         beta = solve_mean(design, moments, ridge, np.arange(design.inputs.shape[1]) > 0)
         return _corrected(_local_mean(offsets, beta), design, weights, q, beta, config)

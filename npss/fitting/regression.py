@@ -122,14 +122,25 @@ def prepare_design(
     return Design(inputs, centred, mean, features, steps, share)
 
 
+#: ``weighted_moments(second=False)`` multiplies whole blocks of this many leading design columns.
+#: Measured on the study's machine (OpenBLAS 0.3.31, AVX-512): the first 266 columns of a hole
+#: memory's 762 alone differed from the full product in the last bits for 13 query rows, 272 and
+#: every wider multiple of 16 did not; 64 leaves room for kernels with wider tiles.
+MEAN_COLUMN_BLOCK = 64
+
+
 def weighted_moments(
     design: Design, weights: Array, second: bool = True, column_floor: float = 0.0
 ) -> Moments:
     """Moments of the design under each row of weights (Q, n) (non-negative, any positive sum);
     with ``second=False`` only G and B, the moments the mean needs (``Moments.second`` is then
-    None), from the leading columns of ``design.features``: the same GEMM columns as with
-    ``second=True``, but the BLAS may round the narrower product differently (~1e-14 at some
-    widths), so a caller that needs the means of ``second=True`` bit for bit asks for them.
+    None), from the leading columns of ``design.features``, their count rounded up to a multiple
+    of ``MEAN_COLUMN_BLOCK``: a narrower product rounded some of its last columns differently
+    (1e-14, at widths that end inside a tile of the BLAS kernel), while with whole blocks and
+    one BLAS thread the kernel computes the leading columns as in the full product, bit for bit
+    (tested, ``tests/test_regression.py``; the held-out means then cost a third of the full
+    product). On several BLAS threads the split of the work depends on the width, and the last
+    bits may differ (2e-16 measured).
 
     ``column_floor`` > 0 leaves the samples out of the GEMM whose weight is at most
     ``column_floor`` times the smallest row sum in every row (``npss.numerics.
@@ -148,7 +159,10 @@ def weighted_moments(
     q, width = weights.shape[0], design.centred.shape[1] + 1
     split = k * k + k * width
     # Moments are linear in the weights: normalise the (Q, F) result, not the (Q, n) weights.
-    features = design.features if second else design.features[:, :split]
+    columns = design.features.shape[1]
+    if not second:
+        columns = min(columns, -(-split // MEAN_COLUMN_BLOCK) * MEAN_COLUMN_BLOCK)
+    features = design.features[:, :columns]
     keep = negligible_columns(weights, row_sums, column_floor)
     if keep is not None:
         weights, features = np.compress(keep, weights, axis=1), features[keep]
