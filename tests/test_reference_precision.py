@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import npss
@@ -17,11 +17,12 @@ from npss.samples import Samples
 U32 = 2.0**-24
 
 
-def error_bound(reference: np.ndarray, covariances: np.ndarray) -> np.ndarray:
+def error_bound(reference: np.ndarray, covariances: np.ndarray, u: float = U32) -> np.ndarray:
     """The bound of ``LocalFitConfig.reference_precision`` on |float32 - exact| (m, D, D):
-    gamma_(n+2) sqrt(Sigma_aa Sigma_bb) plus what the flushes may drop."""
+    gamma_(n+2) sqrt(Sigma_aa Sigma_bb) plus what the flushes may drop (unit roundoff ``u``;
+    2^-52 bounds two float64 sums against each other)."""
     n = covariances.shape[0]
-    gamma = (n + 2) * U32 / (1.0 - (n + 2) * U32)
+    gamma = (n + 2) * u / (1.0 - (n + 2) * u)
     exact = np.einsum("mi,iab->mab", reference, covariances)
     diagonal = np.sqrt(np.einsum("maa->ma", exact))
     dropped = n * FLOAT32_FLUSH * np.abs(covariances).max() + n * np.finfo(np.float32).tiny
@@ -35,6 +36,7 @@ def random_covariances(rng: np.random.Generator, n: int, dim: int, spread: float
 
 
 @settings(max_examples=60, deadline=None)
+@example(seed=5, n=308, dim=5, queries=4, spread=5.94140625, sharpness=5.94140625)
 @given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 400), dim=st.integers(1, 8),
        queries=st.integers(1, 5), spread=st.floats(0.0, 6.0), sharpness=st.floats(0.0, 80.0))
 def test_the_float32_product_is_within_its_bound(
@@ -50,7 +52,8 @@ def test_the_float32_product_is_within_its_bound(
     assert single.dtype == np.float64
     assert np.all(np.abs(single - exact) <= error_bound(reference, covariances))
     double = old_covariances(reference, packed_covariances(covariances), dim)
-    np.testing.assert_allclose(double, exact, rtol=1e-12, atol=1e-300)
+    # both float64 sums err by gamma_(n+2) at u = 2^-53, so their difference by twice that
+    assert np.all(np.abs(double - exact) <= error_bound(reference, covariances, 2.0**-52))
 
 
 def test_float32_weights_and_entries_that_would_be_subnormal_become_zero() -> None:
