@@ -7,19 +7,21 @@ were the largest part of an episode's cost. So the episodes' joint positions are
 in float32 from the float64 joint angles, and every step that is *certainly* free of collisions
 in single precision needs no more work:
 
-- Positions. The float32 joints differ from the float64 ones by less than 1e-5 m
-  (``POSITION_MARGIN`` is ten times that): the angles phi_i = sum_{j<=i} q_j are the float64
-  ones rounded to float32 (|phi| <= 5 pi wherever no joint limit is violated, so at most 1e-6
-  rad off), float32 cos and sin are within a few ulp (3e-7), and the joint sums add 5 roundings
-  of at most 5 m x 6e-8. Steps that violate a joint limit collide anyway (the exact float64
-  test on q), whatever the screen says.
+- Positions. For J joints and an arm of length L (the sum of the link lengths), the float32
+  joints differ from the float64 ones by less than L (J (pi + 1) 2^-24 + 3e-7), 7.7e-6 m for
+  the task's 5 links of 1 m (``position_margin`` is 13 times that, 1e-4 m there): the angles
+  phi_i = sum_{j<=i} q_j are the float64 ones rounded to float32 (|phi| <= J pi wherever no
+  joint limit is violated), float32 cos and sin are within a few ulp (3e-7), and the joint sums
+  add J roundings of at most L 2^-24. Steps that violate a joint limit collide anyway (the exact
+  float64 test on q), whatever the screen says.
 - Walls. Every wall condition needs y < 0, and the strip L < x < R, y > -d is convex and free
   of collisions. A link both of whose float32 end points lie above y = 0, or inside the strip,
-  by ``POSITION_MARGIN``, has float64 end points on the same side, so every sampled point
+  by that margin, has float64 end points on the same side, so every sampled point
   fl(a + fl(s_k v)) (within 1e-15 m of the float64 segment) is free too. So is a link from
-  above the ground into the strip whose line certainly crosses y = 0 between the hole's edges
-  (``enters_the_opening``): its part below the ground lies in the strip. The first link starts
-  at the exact base (0, 0), where y = 0 meets no condition: its end point alone decides.
+  above the ground into the strip whose line certainly crosses y = 0 more than the margin inside
+  the hole's edges (``enters_the_opening``): its part below the ground lies in the strip. The
+  first link starts at the exact base (0, 0), where y = 0 meets no condition: its end point
+  alone decides.
 - Links. fancy-gym's crossing test compares four orientation values (cross products) with
   1e-12. A float32 orientation errs by less than ``orientation_margin`` (16 L (margin) + the
   float32 rounding of products of size 4 L^2, L the arm's length); a pair of links is certainly
@@ -48,17 +50,26 @@ from npss.tasks.hole_collision import (
 Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-#: Bound (m) assumed for |float32 joint - float64 joint|, ten times the derived bound of 1e-5 m
-#: (module docstring); tests/test_hole_screen.py measures the actual difference.
-POSITION_MARGIN = 1e-4
+#: The margin per metre of arm and per 5 joints (m): 1e-4 m for the task's arm of 5 links of 1 m,
+#: 13 times the derived bound on |float32 joint - float64 joint| (module docstring);
+#: tests/test_hole_screen.py measures the actual difference.
+MARGIN_PER_METRE = 2e-5
 
 
-def orientation_margin(arm_length: float) -> float:
+def position_margin(link_lengths: Array) -> float:
+    """The bound E (m) used for |float32 - float64| of every joint coordinate of an arm with these
+    link lengths: ``MARGIN_PER_METRE`` x L x max(J, 5) / 5."""
+    lengths = np.asarray(link_lengths, dtype=np.float64)
+    return MARGIN_PER_METRE * float(lengths.sum()) * max(lengths.size, 5) / 5
+
+
+def orientation_margin(arm_length: float, margin: float) -> float:
     """Bound on |float32 - float64| of one orientation value (c - a) x (b - a) of joints within
-    ``arm_length`` L of the base: each difference errs by at most 2 POSITION_MARGIN and is at
-    most 2 L long (16 L POSITION_MARGIN over the two products), and the float32 roundings of the
-    differences, the products (<= 4 L^2) and their difference stay below 48 L^2 2^-24."""
-    return 16.0 * arm_length * POSITION_MARGIN + 48.0 * arm_length**2 * 2.0**-24
+    ``arm_length`` L of the base whose coordinates err by at most ``margin`` E: each difference
+    errs by at most 2 E and is at most 2 L long (16 L E + 8 E^2 over the two products), and the
+    float32 roundings of the differences, the products (<= 4 L^2) and their difference stay
+    below 48 L^2 2^-24."""
+    return 16.0 * arm_length * margin + 8.0 * margin**2 + 48.0 * arm_length**2 * 2.0**-24
 
 
 def float32_joints(q: Array, link_lengths: Array) -> NDArray[np.float32]:
@@ -75,11 +86,11 @@ def float32_joints(q: Array, link_lengths: Array) -> NDArray[np.float32]:
 
 
 def walls_certainly_free(
-    joints: NDArray[np.float32], left: Array, right: Array, depth: Array
+    joints: NDArray[np.float32], left: Array, right: Array, depth: Array, margin: float
 ) -> BoolArray:
     """Whether no link of the float32 joints (2, J+1, n, T) can touch the ground or the hole
-    (L, R, d of each episode, (n, 1)), by the margin ``POSITION_MARGIN``: (n, T) bool."""
-    margin = POSITION_MARGIN
+    (L, R, d of each episode, (n, 1)), for joint coordinates that err by at most ``margin``:
+    (n, T) bool."""
     x, y = joints
     # in float32 (rounding L, R and d moves them by < 2e-7 m, far inside the margin)
     left, right, depth = (np.asarray(v, dtype=np.float32) for v in (left, right, depth))
@@ -94,7 +105,7 @@ def walls_certainly_free(
         p, q = link + shift, link + 1 - shift
         through = enters_the_opening(x[p, episode, step], y[p, episode, step],
                                      x[q, episode, step], y[q, episode, step],
-                                     left[episode, 0], right[episode, 0])
+                                     left[episode, 0], right[episode, 0], margin)
         free[link[~through], episode[~through], step[~through]] = False
     # the base p_0 = (0, 0) is exact: the first link's points have y >= 0 iff its end's y does
     free[0] = above[1]
@@ -102,18 +113,20 @@ def walls_certainly_free(
 
 
 def enters_the_opening(
-    px: Array, py: Array, sx: Array, sy: Array, left: Array, right: Array
+    px: Array, py: Array, sx: Array, sy: Array, left: Array, right: Array, margin: float
 ) -> BoolArray:
     """Whether the line from P (above the ground) to S (in the strip) crosses y = 0 certainly
-    between the hole's edges L and R, from float32 coordinates that err by at most
-    ``POSITION_MARGIN``: then the part of the link below the ground lies in the convex strip.
-    With rise = P_y - S_y > 0, the crossing's x exceeds L iff (S_x - L) rise - (P_x - S_x) S_y > 0
-    and stays below R iff (R - S_x) rise + (P_x - S_x) S_y > 0; each value errs by less than
-    2 E (|a| + |b| + |c| + |e|) + 4 u (|a b| + |c e|) for its products a b and c e."""
-    error, u = np.float32(2.0 * POSITION_MARGIN), np.float32(4.0 * 2.0**-24)
+    more than ``margin`` E inside the hole's edges L and R, from float32 coordinates that err by
+    at most E: then the part of the link below the ground lies in the convex strip. With
+    rise = P_y - S_y > 0, the crossing's x exceeds L + E iff (S_x - L) rise - (P_x - S_x) S_y >
+    E rise and stays below R - E iff (R - S_x) rise + (P_x - S_x) S_y > E rise; each value errs
+    by less than 2 E (|a| + |b| + |c| + |e|) + 4 u (|a b| + |c e|) for its products a b and c e
+    (u = 2^-24)."""
+    error, u = np.float32(2.0 * margin), np.float32(4.0 * 2.0**-24)
     rise, run = py - sy, px - sx
     tilt = run * sy
     common = error * (np.abs(rise) + np.abs(run) + np.abs(sy)) + u * np.abs(tilt)
+    common += np.float32(margin) * rise  # the crossing E inside the edge, not merely inside
     to_left, to_right = sx - left, right - sx
     lower, upper = to_left * rise, to_right * rise
     return ((lower - tilt > common + error * np.abs(to_left) + u * np.abs(lower))
@@ -160,8 +173,9 @@ def first_collisions(
     limits = np.any((q > np.pi) | (q < -np.pi), axis=0)  # exact, on q itself
     first = np.where(limits.any(axis=1), np.argmax(limits, axis=1), steps)
     joints = float32_joints(q, lengths)
-    clear = (walls_certainly_free(joints, left, right, depth)
-             & links_certainly_apart(joints, orientation_margin(float(lengths.sum()))))
+    margin = position_margin(lengths)
+    clear = (walls_certainly_free(joints, left, right, depth, margin)
+             & links_certainly_apart(joints, orientation_margin(float(lengths.sum()), margin)))
     todo = ~clear & (np.arange(steps) < first[:, None])  # only steps before a known collision
     edges = [np.broadcast_to(v, (n, 1))[:, 0] for v in (left, right, depth)]
     while True:

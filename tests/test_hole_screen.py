@@ -12,9 +12,10 @@ from hypothesis import strategies as st
 import npss
 from npss.tasks.hole_collision import forward_kinematics, self_collisions, wall_collisions
 from npss.tasks.hole_screen import (
-    POSITION_MARGIN,
+    MARGIN_PER_METRE,
     first_collisions,
     float32_joints,
+    position_margin,
     tip_positions,
 )
 
@@ -60,11 +61,14 @@ def test_screened_collisions_equal_the_exact_tests(scale: float) -> None:
     np.testing.assert_array_equal(got, first_of(expected))
 
 
-def test_float32_joints_stay_within_a_tenth_of_the_margin() -> None:
+@pytest.mark.parametrize("lengths", [[1.0] * 5, [2.0, 0.5, 1.5, 0.7, 1.3], [3.0] * 8])
+def test_float32_joints_stay_within_a_tenth_of_the_margin(lengths: list[float]) -> None:
     rng = np.random.default_rng(1)
-    q = rng.uniform(-np.pi, np.pi, (5, 4000))
-    _, joints = forward_kinematics(q, LENGTHS)
-    assert np.abs(float32_joints(q, LENGTHS) - joints).max() < POSITION_MARGIN / 10
+    q = rng.uniform(-np.pi, np.pi, (len(lengths), 4000))
+    _, joints = forward_kinematics(q, np.asarray(lengths))
+    assert position_margin(lengths) >= MARGIN_PER_METRE * sum(lengths)
+    assert np.abs(float32_joints(q, np.asarray(lengths)) - joints).max() < (
+        position_margin(lengths) / 10)
 
 
 def test_nearly_collinear_arms_and_grazing_links_go_to_the_exact_tests() -> None:
@@ -147,3 +151,27 @@ def test_long_trajectories_with_many_near_misses_find_the_first_collision() -> N
     expected = first_of(exact_collisions(q, *edges))
     np.testing.assert_array_equal(first_collisions(q, LENGTHS, *edges, CFG.points_per_link),
                                   expected)
+
+
+def test_links_that_enter_the_hole_near_an_edge_are_cleared_only_when_free() -> None:
+    """Two-link arms whose second link dives into the hole across y = 0 within 1e-12 to 1e-2 m
+    of an edge: wherever the screen clears a link, the exact 100-point test finds it free, and
+    far from the edges the screen does clear (it is not merely sending everything on)."""
+    from npss.tasks.hole_screen import walls_certainly_free
+
+    rng = np.random.default_rng(7)
+    m, left, right, depth = 4000, 1.0, 1.3, 0.8
+    offset = rng.choice([-1.0, 1.0], m) * np.logspace(-12, -2, m)
+    cross = np.where(rng.random(m) < 0.5, left, right) + offset  # where the link meets y = 0
+    slope = rng.uniform(0.2, 3.0, m) * rng.choice([-1.0, 1.0], m)
+    above = np.stack([cross - 0.3 / slope, np.full(m, 0.3)])  # joint 1, 0.3 m above the ground
+    below = np.stack([cross + 0.2 / slope, np.full(m, -0.2)])  # joint 2, 0.2 m below it
+    joints = np.stack([np.zeros((2, m)), above, below], axis=1)[:, :, :, None]  # (2, 3, m, 1)
+    edges = tuple(np.full((m, 1), v) for v in (left, right, depth))
+    cleared = walls_certainly_free(joints.astype(np.float32), *edges, position_margin([1.0] * 5))
+    vectors = joints[:, 1:] - joints[:, :-1]
+    exact = wall_collisions(joints[:, :-1], vectors, *edges, CFG.points_per_link).any(axis=0)
+    assert not (cleared & exact).any()
+    inside = (cross > left + 1e-3) & (cross < right - 1e-3)
+    inside &= (below[0] > left + 1e-3) & (below[0] < right - 1e-3)  # and so is joint 2
+    assert inside.sum() > 50 and cleared[inside[:, None]].all()
