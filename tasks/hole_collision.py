@@ -32,6 +32,8 @@ non-adjacent links intersecting under fancy-gym's ccw rule with its 1e-12 thresh
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -188,36 +190,57 @@ def segments_intersect(a: Array, b: Array, c: Array, d: Array) -> BoolArray:
     return (ccw(a, c, d) != ccw(b, c, d)) & (ccw(a, b, c) != ccw(a, b, d))
 
 
-def link_intersections(joints: Array) -> BoolArray:
-    """Whether some pair of non-adjacent links intersects, for joints p_0..p_J (2, J+1, ...).
-
-    Bit for bit ``segments_intersect`` over all pairs (i, k), k >= i + 2, but every difference
-    p_j - p_m and every ccw value is computed once, although neighbouring pairs share them.
-    Returns (...) bool.
-    """
+def orientation_values(joints: Array) -> Callable[[int, int, int], Array]:
+    """The orientation values (p_k - p_m) x (p_j - p_m) of fancy-gym's ``ccw`` (``ccw`` is the
+    value > 1e-12) for joints p_0..p_J (2, J+1, ...), as a function of (m, j, k): every difference
+    p_j - p_m and every value is computed once, although neighbouring pairs of links share them,
+    with the floating-point operations of :func:`ccw`."""
     differences: dict[tuple[int, int], Array] = {}
-    orientations: dict[tuple[int, int, int], BoolArray] = {}
+    values: dict[tuple[int, int, int], Array] = {}
 
     def difference(j: int, m: int) -> Array:
         if (j, m) not in differences:
             differences[j, m] = joints[:, j] - joints[:, m]
         return differences[j, m]
 
-    def orientation(m: int, j: int, k: int) -> BoolArray:
-        """ccw(p_m, p_j, p_k), the same floating-point operations as :func:`ccw`."""
-        if (m, j, k) not in orientations:
+    def value(m: int, j: int, k: int) -> Array:
+        if (m, j, k) not in values:
             b, c = difference(j, m), difference(k, m)
-            orientations[m, j, k] = c[1] * b[0] - b[1] * c[0] > CCW_THRESHOLD
-        return orientations[m, j, k]
+            values[m, j, k] = c[1] * b[0] - b[1] * c[0]
+        return values[m, j, k]
 
-    n_links = joints.shape[1] - 1
-    hit = np.zeros(joints.shape[2:], dtype=bool)
+    return value
+
+
+def non_adjacent_pairs(n_links: int) -> Iterator[tuple[int, int]]:
+    """The pairs (i, k), k >= i + 2, of links that the crossing test compares."""
     for i in range(n_links - 2):
         for k in range(i + 2, n_links):
-            hit |= (orientation(i, k, k + 1) != orientation(i + 1, k, k + 1)) & (
-                orientation(i, i + 1, k) != orientation(i, i + 1, k + 1)
-            )
+            yield i, k
+
+
+def link_intersections(joints: Array) -> BoolArray:
+    """Whether some pair of non-adjacent links intersects, for joints p_0..p_J (2, J+1, ...).
+
+    Bit for bit ``segments_intersect`` over all pairs (i, k), k >= i + 2, with each orientation
+    value computed once (``orientation_values``). Returns (...) bool.
+    """
+    value = orientation_values(joints)
+
+    def orientation(m: int, j: int, k: int) -> BoolArray:
+        return value(m, j, k) > CCW_THRESHOLD
+
+    hit = np.zeros(joints.shape[2:], dtype=bool)
+    for i, k in non_adjacent_pairs(joints.shape[1] - 1):
+        hit |= (orientation(i, k, k + 1) != orientation(i + 1, k, k + 1)) & (
+            orientation(i, i + 1, k) != orientation(i, i + 1, k + 1)
+        )
     return hit
+
+
+def joint_limit_violations(q: Array, joint_limit: float = np.pi) -> BoolArray:
+    """Whether some relative joint angle of q (J, ...) lies beyond +-joint_limit: (...) bool."""
+    return np.any((q > joint_limit) | (q < -joint_limit), axis=0)
 
 
 def self_collisions(q: Array, joints: Array, joint_limit: float = np.pi) -> BoolArray:
@@ -226,5 +249,4 @@ def self_collisions(q: Array, joints: Array, joint_limit: float = np.pi) -> Bool
     q : (J, ...) relative joint angles; joints : (2, J+1, ...) joint positions p_0..p_J.
     Returns (...) bool.
     """
-    limits = np.any((q > joint_limit) | (q < -joint_limit), axis=0)
-    return limits | link_intersections(joints)
+    return joint_limit_violations(q, joint_limit) | link_intersections(joints)

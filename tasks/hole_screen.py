@@ -43,6 +43,9 @@ from npss.tasks.hole_collision import (
     CCW_THRESHOLD,
     cumulative_rows,
     forward_kinematics,
+    joint_limit_violations,
+    non_adjacent_pairs,
+    orientation_values,
     self_collisions,
     wall_collisions,
 )
@@ -102,9 +105,9 @@ def walls_certainly_free(
     for shift in (0, 1):  # P = the link's start (0) or its end (1) joint above the ground
         high, low = slice(shift, len(x) - 1 + shift), slice(1 - shift, len(x) - shift)
         link, episode, step = np.nonzero(above[high] & ~above[low] & inside[low])
-        p, q = link + shift, link + 1 - shift
-        through = enters_the_opening(x[p, episode, step], y[p, episode, step],
-                                     x[q, episode, step], y[q, episode, step],
+        top, bottom = link + shift, link + 1 - shift  # the joints above and in the strip
+        through = enters_the_opening(x[top, episode, step], y[top, episode, step],
+                                     x[bottom, episode, step], y[bottom, episode, step],
                                      left[episode, 0], right[episode, 0], margin)
         free[link[~through], episode[~through], step[~through]] = False
     # the base p_0 = (0, 0) is exact: the first link's points have y >= 0 iff its end's y does
@@ -137,22 +140,18 @@ def links_certainly_apart(joints: NDArray[np.float32], margin: float) -> BoolArr
     """Whether fancy-gym's crossing test (``link_intersections``) certainly finds no pair of
     non-adjacent links crossing, from float32 joints (2, J+1, ...) whose orientation values err
     by less than ``margin``: (...) bool."""
+    value = orientation_values(joints)
 
-    def classes(m: int, j: int, k: int) -> tuple[BoolArray, BoolArray]:
-        """(certainly > threshold, certainly <= threshold) of ccw(p_m, p_j, p_k)."""
-        b, c = joints[:, j] - joints[:, m], joints[:, k] - joints[:, m]
-        value = c[1] * b[0] - b[1] * c[0]
-        return value > CCW_THRESHOLD + margin, value < CCW_THRESHOLD - margin
+    def same(one: tuple[int, int, int], two: tuple[int, int, int]) -> BoolArray:
+        """Whether ccw of the two triples (m, j, k) is certainly the same: both values that far
+        above the threshold, or both that far below it."""
+        first, second = value(*one), value(*two)
+        high, low = CCW_THRESHOLD + margin, CCW_THRESHOLD - margin
+        return ((first > high) & (second > high)) | ((first < low) & (second < low))
 
-    def same(one: tuple[BoolArray, BoolArray], two: tuple[BoolArray, BoolArray]) -> BoolArray:
-        return (one[0] & two[0]) | (one[1] & two[1])
-
-    n_links = joints.shape[1] - 1
     apart = np.ones(joints.shape[2:], dtype=bool)
-    for i in range(n_links - 2):
-        for k in range(i + 2, n_links):
-            apart &= (same(classes(i, k, k + 1), classes(i + 1, k, k + 1))
-                      | same(classes(i, i + 1, k), classes(i, i + 1, k + 1)))
+    for i, k in non_adjacent_pairs(joints.shape[1] - 1):
+        apart &= same((i, k, k + 1), (i + 1, k, k + 1)) | same((i, i + 1, k), (i, i + 1, k + 1))
     return apart
 
 
@@ -170,7 +169,7 @@ def first_collisions(
     int, that of the exact tests on the whole array (module docstring)."""
     lengths = np.asarray(link_lengths, dtype=np.float64)
     n, steps = q.shape[1:]
-    limits = np.any((q > np.pi) | (q < -np.pi), axis=0)  # exact, on q itself
+    limits = joint_limit_violations(q)  # exact, on q itself
     first = np.where(limits.any(axis=1), np.argmax(limits, axis=1), steps)
     joints = float32_joints(q, lengths)
     margin = position_margin(lengths)
