@@ -179,9 +179,10 @@ def run_trial(
         t_sampling = t_ask - sum(proposals.diagnostics.get(k, 0.0) for k in TIME_KEYS)
         due = schedule.eval_contexts > 0 and iteration % schedule.eval_every == 0
         beside = pool is not None and due
+        whole = beside and task.thread_safe_rollouts  # the means and their episodes beside
         with blas_threads(1) if beside else nullcontext():
             means = None
-            if beside and task.thread_safe_rollouts:  # the means and their episodes
+            if whole:
                 means = pool.submit(_evaluate_mean, task, learner, eval_contexts, config.seed,
                                     where, drop)
             elif beside:
@@ -202,7 +203,7 @@ def run_trial(
             new, schedule.keep)
         stats["rollouts"] += int(valid.sum())
         evaluated, t_eval = {}, 0.0
-        if beside and task.thread_safe_rollouts:
+        if whole:
             evaluated, t_eval = means.result()
         elif due:
             evaluated, t_eval = _evaluate_mean(task, learner, eval_contexts, config.seed, where,
