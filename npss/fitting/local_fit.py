@@ -51,7 +51,14 @@ from npss.fitting.regression import (
     solve_moments,
     weighted_moments,
 )
-from npss.numerics import blas_threads, jittered_cholesky, kept_pool, pack, unpack
+from npss.numerics import (
+    blas_threads,
+    flush_tiny,
+    jittered_cholesky,
+    kept_pool,
+    pack,
+    unpack,
+)
 from npss.preprocessing import linear_features, standardise_returns
 from npss.samples import Array, Samples
 from npss.weighting.locality import Locality, adaptive_locality, locality_coordinates
@@ -552,8 +559,8 @@ def old_covariances(reference: Array, packed: Array, dim: int) -> Array:
     rounded to float32 and the product returned in float64; ``LocalFitConfig.
     reference_precision``)."""
     if packed.dtype == np.float32:
-        weights = reference.astype(np.float32)
-        weights[weights < FLOAT32_FLUSH] = 0.0  # float32 subnormals would slow the GEMM 5-10x
+        # float32 subnormals would slow the GEMM 5-10x
+        weights = flush_tiny(reference.astype(np.float32), FLOAT32_FLUSH)
         return unpack((weights @ packed).astype(np.float64), dim)
     return unpack(reference @ packed, dim)
 
