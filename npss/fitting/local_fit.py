@@ -200,7 +200,9 @@ class LocalFitConfig:
     "float64", the precision of the committed studies (results/). Measured (docs/algorithms.md
     Sec. 8.2): the product of 300 queries took 9.2 ms against 18.2 ms, and late on the hole task
     (iteration 500) Sigma_old(c*) whitened by the float64 one stayed within 2.1e-4 of the
-    identity; whole lone hole runs were 0-12 % faster (memory) and 1-5 % (hybrid). Every number
+    identity; whole lone hole runs were 0-12 % faster (memory) and 1-5 % (hybrid). On trials 0 and
+    1 x 500 iterations of hole reaching both learners then learnt as well as in float64, every
+    difference within the spread of the 5 float64 trials (docs/ablations.md#sec-52). Every number
     of both learners moves with it, so it waits for the next rerun of the studies."""
     entropy_target: str = "covariance"
     """The target entropy of CECER: "covariance", H(Sigma_old(c*)) - gamma, as published, or
